@@ -1,0 +1,30 @@
+"""Shared fixtures."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture
+def bench_toml() -> str:
+    """Text of the default station file."""
+    return (REPO / "stations" / "ur10e_bench.toml").read_text()
+
+
+@pytest.fixture
+def write_station(tmp_path: Path, bench_toml: str):
+    """Write an edited copy of the default station next to a copy of its specimens."""
+    import shutil
+
+    shutil.copytree(REPO / "stations" / "specimens", tmp_path / "specimens")
+
+    def write(text: str | None = None, name: str = "edited.toml") -> Path:
+        path = tmp_path / name
+        path.write_text(bench_toml if text is None else text)
+        return path
+
+    return write
