@@ -43,8 +43,10 @@ horizontal shoulder axis):
 Solutions that coincide (within 1e-6 rad on every joint, as at a singularity) are returned
 once. For a calibrated DH with mm-level deviations in a1, a4, a5, a6 or tenths of a degree in
 alpha, a solution within about 0.01 of a singularity (in ``sin(theta3)``, ``sin(theta5)`` or
-``p5 . x1`` in m) may be missed or listed under its neighbouring branch's index. Angles are wrapped to (-pi, pi]; :func:`solve` picks, per
-joint, the 2*pi-equivalent nearest its seed that lies within the joint limits.
+``p5 . x1`` in m) may be missed or listed under its neighbouring branch's index.
+
+Angles are wrapped to (-pi, pi]; :func:`solve` picks, per joint, the 2*pi-equivalent
+nearest its seed that lies within the joint limits.
 
 Singularities
 -------------
@@ -101,7 +103,7 @@ _MAX_STALL = 12
 _HOPELESS_MIN = 0.01
 _HOPELESS_FACTOR = 10.0
 # Offsets (rad) along the weakest joint direction tried when a calibrated branch is lost.
-_SPLIT_STEPS = (0.003, 0.01, 0.03, 0.1)
+_SPLIT_STEPS = (0.003, 0.01, 0.03, 0.1, 0.3)
 # How far a DH may depart from the UR wrist structure and still be solved from its seed.
 _MAX_ALPHA_DEVIATION = 0.1  # rad
 _MAX_A_DEVIATION = 0.05  # m
@@ -295,7 +297,9 @@ def jacobian(q, *, dh: DH = UR10E_DH) -> np.ndarray:
     """Geometric Jacobian of the flange in the base frame.
 
     ``[v; w] = J @ qdot`` with ``v`` the flange-origin velocity (m/s) and ``w`` the angular
-    velocity (rad/s), both in base coordinates.
+    velocity (rad/s), both in base coordinates. For a TCP at ``r`` from the flange origin
+    (base coordinates, ``r = R_base_flange @ t_flange_tcp``) the TCP velocity is
+    ``v + w x r``; invert that, e.g. with ``numpy.linalg.lstsq``, for joint speeds.
 
     Parameters
     ----------
@@ -315,7 +319,9 @@ def jacobian(q, *, dh: DH = UR10E_DH) -> np.ndarray:
 
 def _wrap(q: np.ndarray) -> np.ndarray:
     """Wrap angles to (-pi, pi]."""
-    return -((-np.asarray(q, dtype=float) + math.pi) % _TWO_PI - math.pi)
+    w = math.pi - np.remainder(math.pi - np.asarray(q, dtype=float), _TWO_PI)
+    # np.remainder may round a tiny negative argument up to exactly 2*pi.
+    return np.where(w <= -math.pi, w + _TWO_PI, w)
 
 
 def _rotation_log(R: np.ndarray) -> np.ndarray:
@@ -331,7 +337,7 @@ def _rotation_log(R: np.ndarray) -> np.ndarray:
     # Near pi: axis from the symmetric part.
     B = 0.5 * (R + R.T) - c * np.eye(3)
     k = int(np.argmax(np.diag(B)))
-    axis = B[:, k] / math.sqrt(max(B[k, k], 1e-300))
+    axis = B[:, k] / np.linalg.norm(B[:, k])  # B = (1 - cos) * axis axis^T
     if float(axis @ v) < 0.0:
         axis = -axis
     return axis * angle
@@ -355,10 +361,10 @@ def _converged(e: np.ndarray) -> bool:
 def _refine(q0: np.ndarray, T_target: np.ndarray, dh: DH) -> np.ndarray | None:
     """Levenberg-Marquardt on the true model; the converged q, or None."""
     q = q0.copy()
-    J, T = _jacobian(q, dh)
-    e = _pose_error(T_target, T)
+    e = _pose_error(T_target, _forward(q, dh))
     if _converged(e):
         return q
+    J = _jacobian(q, dh)[0]
     cost = float(e @ e)
     lam = 1e-9
     eye = np.eye(6)
@@ -542,9 +548,10 @@ def _hopeless(q: np.ndarray, T: np.ndarray, dh: DH, seed_dh: DH) -> bool:
 
 
 def _split_seeds(q: np.ndarray, dh: DH) -> list[np.ndarray]:
-    """Seeds around ``q`` along the right singular vector of its smallest singular value."""
-    v = np.linalg.svd(_jacobian(q, dh)[0])[2][-1]
-    return [q + t * v for step in _SPLIT_STEPS for t in (step, -step)]
+    """Seeds around ``q`` along the Jacobian's two weakest directions (right singular vectors
+    of its two smallest singular values; two near singularities may meet)."""
+    Vt = np.linalg.svd(_jacobian(q, dh)[0])[2]
+    return [q + t * v for step in _SPLIT_STEPS for v in (Vt[-1], Vt[-2]) for t in (step, -step)]
 
 
 def _inverse_branches(
