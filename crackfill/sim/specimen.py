@@ -452,17 +452,33 @@ class Specimen:
         y = np.asarray(y, dtype=float)
         shape = np.broadcast(x, y).shape
         P = np.column_stack([np.broadcast_to(x, shape).ravel(), np.broadcast_to(y, shape).ravel()])
-        z = np.zeros(len(P))
-        for i, (spec, line) in enumerate(zip(self.spec.cracks, self._lines)):
-            d, s, u = _project(line, P, spec.width.maximum / 2)
-            hit = np.isfinite(d) & (s > 0.0) & (s < line.length)
-            if np.any(hit):
-                mine = groove_height(u[hit], self.width(i, s[hit]), self.depth(i, s[hit]),
-                                     spec.shape)
-                z[hit] = np.minimum(z[hit], mine)
+        z, _, _ = self._groove_floor(P)
         sx, sy, sz = self.spec.block.size
         z[(np.abs(P[:, 0]) > sx / 2) | (np.abs(P[:, 1]) > sy / 2)] = -sz
         return z.reshape(shape)
+
+    def _groove_floor(self, P: np.ndarray):
+        """Groove floor height (<= 0), crack index (-1 none) and arc length at points (N, 2).
+
+        Where grooves overlap the deeper one wins; nothing past a crack's tips (square ends).
+        """
+        z = np.zeros(len(P))
+        crack = np.full(len(P), -1, dtype=np.int16)
+        s_out = np.zeros(len(P))
+        for i, (spec, line) in enumerate(zip(self.spec.cracks, self._lines)):
+            reach = spec.width.maximum / 2
+            near = np.all((P >= line.P.min(axis=0) - reach) & (P <= line.P.max(axis=0) + reach),
+                          axis=1)
+            idx = np.flatnonzero(near)
+            d, s, u = _project(line, P[idx], reach)
+            hit = np.isfinite(d) & (s > 0.0) & (s < line.length)
+            idx, s, u = idx[hit], s[hit], u[hit]
+            mine = groove_height(u, self.width(i, s), self.depth(i, s), spec.shape)
+            claim = mine < z[idx]
+            z[idx[claim]] = mine[claim]
+            crack[idx[claim]] = i
+            s_out[idx[claim]] = s[claim]
+        return z, crack, s_out
 
     def heightfield(self, cell: float = 1e-4, margin: float = 0.03) -> Heightfield:
         """The block's top face with its grooves and texture on a grid of ``cell`` m.
@@ -482,24 +498,11 @@ class Specimen:
         x0, y0 = -half_x, -half_y
         x = x0 + np.arange(cols) * cell
         y = y0 + np.arange(rows) * cell
-        floor = np.zeros((rows, cols))
-        crack_map = np.full((rows, cols), -1, dtype=np.int16)
-        s_map = np.zeros((rows, cols), dtype=np.float32)
-        for i, (spec, line) in enumerate(zip(self.spec.cracks, self._lines)):
-            reach = spec.width.maximum / 2 + 2 * cell
-            lo = line.P.min(axis=0) - reach
-            hi = line.P.max(axis=0) + reach
-            cs = slice(np.searchsorted(x, lo[0]), np.searchsorted(x, hi[0]))
-            rs = slice(np.searchsorted(y, lo[1]), np.searchsorted(y, hi[1]))
-            X, Y = np.meshgrid(x[cs], y[rs])
-            d, s, u = _project(line, np.column_stack([X.ravel(), Y.ravel()]), reach)
-            past_tips = (s <= 0.0) | (s >= line.length)  # square ends
-            mine = groove_height(u, self.width(i, s), self.depth(i, s), spec.shape)
-            mine = np.where(past_tips | ~np.isfinite(d), 0.0, mine).reshape(X.shape)
-            claim = mine < floor[rs, cs]  # where grooves overlap, the deeper one wins
-            floor[rs, cs] = np.where(claim, mine, floor[rs, cs])
-            crack_map[rs, cs][claim] = i
-            s_map[rs, cs][claim] = s.reshape(X.shape)[claim]
+        X, Y = np.meshgrid(x, y)
+        floor, crack_map, s_map = self._groove_floor(np.column_stack([X.ravel(), Y.ravel()]))
+        floor = floor.reshape(rows, cols)
+        crack_map = crack_map.reshape(rows, cols)
+        s_map = s_map.reshape(rows, cols).astype(np.float32)
         z = floor + self._texture(rows, cols, cell)
         outside = (np.abs(x)[None, :] > sx / 2) | (np.abs(y)[:, None] > sy / 2)
         z[outside] = -sz
