@@ -32,7 +32,7 @@ Run 'crackfill COMMAND --help' for the inputs, outputs and an example of each co
 def _station_check(args: argparse.Namespace) -> int:
     from crackfill.station import load_station
 
-    station = load_station(args.station)
+    station = load_station(args.station, specimen=args.specimen)
     print(station.summary())
     print(f"ok: {station.source}")
     return 0
@@ -100,13 +100,16 @@ def _add_station_commands(sub) -> None:
         description="Validate a station file: every unknown, missing or out-of-range key is "
         "reported with the file and key path. Exit status 1 on any problem.",
         epilog="example:\n  crackfill station check stations/ur10e_bench.toml\n"
-        "  crackfill station check ur10e_bench        (a shipped station, by name)",
+        "  crackfill station check ur10e_bench        (a shipped station, by name)\n"
+        "  crackfill station check --specimen s_curve (the default station, another specimen)",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     check.add_argument(
         "station", nargs="?", default=None,
         help="station file or the name of a shipped station (default: the default station)",
     )
+    check.add_argument("--specimen", metavar="NAME",
+                       help="use this specimen (file or shipped name) instead of the station's")
     check.set_defaults(func=_station_check)
     listing = station_sub.add_parser("list", help="list the shipped station files")
     listing.set_defaults(func=_station_list)

@@ -9,7 +9,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["templates_dir", "stations_dir", "specimens_dir", "default_station", "list_stations"]
+from crackfill.errors import CrackfillError
+
+__all__ = ["templates_dir", "stations_dir", "specimens_dir", "default_station", "list_stations",
+           "find_shipped"]
 
 DEFAULT_STATION = "ur10e_bench.toml"
 
@@ -49,3 +52,21 @@ def default_station() -> Path:
 def list_stations() -> list[Path]:
     """Shipped station files, sorted by name."""
     return sorted(stations_dir().glob("*.toml"))
+
+
+def find_shipped(name_or_path: str | Path, folder: Path, what: str) -> Path:
+    """A file given by path, or by the name of one shipped in ``folder`` (``"y_branch"``).
+
+    Raises CrackfillError listing the shipped names when neither exists.
+    """
+    path = Path(name_or_path)
+    if path.is_file():
+        return path
+    shipped = folder / f"{path.stem}.toml"
+    if path.suffix in ("", ".toml") and path.parent == Path(".") and shipped.is_file():
+        return shipped
+    names = ", ".join(p.stem for p in sorted(folder.glob("*.toml")))
+    raise CrackfillError(
+        f"{name_or_path}: no such {what} file; give a path to a .toml file or one of the "
+        f"shipped {what}s: {names}"
+    )

@@ -339,21 +339,15 @@ def resolve_station_path(name_or_path: str | Path | None) -> Path:
     """
     if name_or_path is None:
         return resources.default_station()
-    path = Path(name_or_path)
-    if path.is_file():
-        return path
-    shipped = resources.stations_dir() / f"{path.stem}.toml"
-    if path.suffix in ("", ".toml") and path.parent == Path(".") and shipped.is_file():
-        return shipped
-    names = ", ".join(p.stem for p in resources.list_stations())
-    raise CrackfillError(
-        f"{name_or_path}: no such station file; give a path to a .toml file or one of the "
-        f"shipped stations: {names}"
-    )
+    return resources.find_shipped(name_or_path, resources.stations_dir(), "station")
 
 
-def load_station(name_or_path: str | Path | None = None) -> Station:
+def load_station(name_or_path: str | Path | None = None, *,
+                 specimen: str | Path | None = None) -> Station:
     """Load and validate a station file (a path, a shipped station's name, or the default).
+
+    ``specimen`` (a specimen file or a shipped specimen's name, ``"y_branch"``) replaces the
+    station's specimen at the same pose: one station serves every specimen.
 
     Raises
     ------
@@ -368,4 +362,10 @@ def load_station(name_or_path: str | Path | None = None) -> Station:
     except (OSError, UnicodeDecodeError) as exc:
         raise CrackfillError(f"{path}: cannot read the station file: {exc}") from None
     raw.setdefault("name", path.stem)
-    return dataclasses.replace(parse_section(Station, raw, source=path), source=path)
+    station = dataclasses.replace(parse_section(Station, raw, source=path), source=path)
+    if specimen is not None:
+        chosen = resources.find_shipped(specimen, resources.specimens_dir(), "specimen")
+        station = dataclasses.replace(
+            station, specimen=dataclasses.replace(station.specimen, file=chosen.resolve(),
+                                                  inline=None))
+    return station

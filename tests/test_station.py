@@ -139,3 +139,12 @@ alpha_deg = [90, 0, 0, 90, -90, 0]
 def test_every_shipped_station_loads():
     for path in resources.list_stations():
         assert load_station(path).source == path
+
+
+def test_any_shipped_specimen_can_be_named_for_a_station():
+    station = load_station("ur10e_bench", specimen="y_branch")
+    assert station.specimen.file == resources.specimens_dir().resolve() / "y_branch.toml"
+    np.testing.assert_allclose(station.specimen.T_base_specimen,
+                               load_station().specimen.T_base_specimen)
+    with pytest.raises(CrackfillError, match="no such specimen file.*shipped specimens: .*y_branch"):
+        load_station(specimen="no_such_crack")

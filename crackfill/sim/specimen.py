@@ -204,14 +204,7 @@ class SpecimenSpec:
 
 def load_specimen(path: str | Path) -> "Specimen":
     """Load a specimen file: a path, or the name of a shipped specimen (``"y_branch"``)."""
-    path = Path(path)
-    if not path.is_file():
-        shipped = resources.specimens_dir() / f"{path.stem}.toml"
-        if path.parent == Path(".") and shipped.is_file():
-            path = shipped
-        else:
-            names = ", ".join(p.stem for p in sorted(resources.specimens_dir().glob("*.toml")))
-            raise CrackfillError(f"{path}: no such specimen file; shipped specimens: {names}")
+    path = resources.find_shipped(path, resources.specimens_dir(), "specimen")
     try:
         raw = tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
