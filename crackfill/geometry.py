@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import re
+import warnings
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -123,9 +124,16 @@ def from_xyz_rpy(xyz, rpy) -> np.ndarray:
 
 
 def to_xyz_rpy(T) -> tuple[np.ndarray, np.ndarray]:
-    """Inverse of :func:`from_xyz_rpy`: ``(xyz_m, rpy_rad)``."""
+    """Inverse of :func:`from_xyz_rpy`: ``(xyz_m, rpy_rad)``.
+
+    At pitch = +-90 deg (gimbal lock) roll is set to 0 and yaw carries the whole rotation
+    about the vertical; the transform is still reproduced exactly.
+    """
     T = np.asarray(T, dtype=float)
-    return T[:3, 3].copy(), Rotation.from_matrix(T[:3, :3]).as_euler("xyz")
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Gimbal lock detected")
+        rpy = Rotation.from_matrix(T[:3, :3]).as_euler("xyz")
+    return T[:3, 3].copy(), rpy
 
 
 def from_ur_pose(pose) -> np.ndarray:
