@@ -23,6 +23,7 @@ examples:
   crackfill station check stations/ur10e_bench.toml   validate a station file
   crackfill station list                             the stations shipped with crackfill
   crackfill specimen y_branch --stl y_branch.stl      a crack specimen to 3D-print
+  crackfill simulate --specimen s_curve --out sim/   a simulated RGB-D frame and laser profile
   crackfill bench                                    speed of the simulator and kinematics
 
 Run 'crackfill COMMAND --help' for the inputs, outputs and an example of each command.
@@ -66,6 +67,49 @@ def _specimen(args: argparse.Namespace) -> int:
         vertices, faces = specimen_mesh(specimen, resolution=args.resolution_mm * 1e-3)
         path = write_stl(args.stl, vertices, faces)
         print(f"wrote {path} ({len(faces)} triangles, mm)")
+    return 0
+
+
+def _simulate(args: argparse.Namespace) -> int:
+    import time
+
+    from crackfill import geometry
+    from crackfill.fileio import ensure_dir, write_atomic
+    from crackfill.recorded import encode_png, save_frame, save_profile
+    from crackfill.report.figures import simulation_figure
+    from crackfill.sim.station import SimStation
+    from crackfill.station import load_station
+
+    station = load_station(args.station, specimen=args.specimen)
+    out = ensure_dir(args.out)
+    sim = SimStation(station, rng=np.random.default_rng(args.seed))
+    start = time.perf_counter()
+    centre = station.specimen.T_base_specimen[:3, 3]
+    T_base_camera = geometry.looking_down(centre, standoff=args.standoff_mm * 1e-3)
+    T_base_flange = geometry.flange_pose_for_sensor(station.tool.T_flange_camera, T_base_camera)
+    frame = sim.capture(T_base_flange)
+    paths = save_frame(frame, out, stem="frame")
+    write_atomic(out / "frame_mask_truth.png",
+                 encode_png(sim.truth_mask(T_base_flange).astype(np.uint8) * 255, what="mask"))
+    print(f"capture   {time.perf_counter() - start:6.2f} s  {paths['rgb'].name}, "
+          f"{paths['depth'].name} (uint16 mm), {paths['intrinsics'].name}, {paths['pose'].name}, "
+          "frame_mask_truth.png")
+    # A demonstration scan across the first crack at mid-length, aimed with the truth.
+    start = time.perf_counter()
+    P, tangent = sim.specimen.point_at(0, sim.specimen.length(0) / 2)
+    P_base = geometry.apply(sim.T_base_specimen, P)
+    t_base = sim.T_base_specimen[:3, :3] @ tangent
+    yaw = float(np.arctan2(t_base[1], t_base[0])) + np.pi / 2  # laser line across the crack
+    T_base_laser = geometry.looking_down(P_base, standoff=station.laser.standoff, yaw=yaw)
+    profile = sim.profile(geometry.flange_pose_for_sensor(station.tool.T_flange_laser,
+                                                          T_base_laser))
+    save_profile(profile, out / "profile.csv")
+    print(f"profile   {time.perf_counter() - start:6.2f} s  profile.csv "
+          f"({int(profile.valid.sum())} of {len(profile.z)} points with a return)")
+    figure = simulation_figure(frame.rgb, frame.depth, profile.x, profile.z,
+                               title=f"{station.name} / {sim.specimen.name}, seed {args.seed}")
+    write_atomic(out / "simulation.png", figure)
+    print(f"figure    simulation.png\nwrote {out}")
     return 0
 
 
@@ -142,6 +186,27 @@ def build_parser() -> argparse.ArgumentParser:
     specimen.add_argument("--resolution-mm", type=float, default=0.25,
                           help="vertex spacing along the grooves in mm (default 0.25)")
     specimen.set_defaults(func=_specimen)
+
+    simulate = sub.add_parser(
+        "simulate",
+        help="take a simulated RGB-D frame and laser profile of a station's specimen",
+        description="Run the embedded simulator once: an RGB-D capture looking down at the "
+        "specimen and a laser profile across its first crack. Writes the frame as a RealSense "
+        "user records it (frame_rgb.png, frame_depth.png in uint16 mm, frame_intrinsics.json, "
+        "frame_pose.txt), the exact crack mask (frame_mask_truth.png), profile.csv (x_mm,z_mm) "
+        "and a figure (simulation.png).",
+        epilog="examples:\n  crackfill simulate --out sim/\n"
+        "  crackfill simulate stations/ur10e_bench.toml --specimen s_curve --seed 3 --out sim/",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    simulate.add_argument("station", nargs="?", default=None,
+                          help="station file or shipped name (default: the default station)")
+    simulate.add_argument("--specimen", metavar="NAME", help="specimen file or shipped name")
+    simulate.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    simulate.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    simulate.add_argument("--standoff-mm", type=float, default=450.0,
+                          help="camera height above the specimen, mm (default 450)")
+    simulate.set_defaults(func=_simulate)
 
     bench = sub.add_parser(
         "bench",

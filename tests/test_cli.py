@@ -51,3 +51,47 @@ def test_station_list_marks_the_default(capsys):
     lines = capsys.readouterr().out.splitlines()
     default = [line for line in lines if line.endswith("(default)")]
     assert len(default) == 1 and default[0].startswith("ur10e_bench ")
+
+
+def test_simulate_writes_a_frame_as_a_realsense_user_records_it(tmp_path, capsys):
+    import json
+
+    import cv2
+    import numpy as np
+
+    from crackfill.geometry import parse_ur_pose
+
+    out = tmp_path / "sim"
+    assert main(["simulate", "--out", str(out), "--seed", "2"]) == 0
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["frame_depth.png", "frame_intrinsics.json", "frame_mask_truth.png",
+                     "frame_pose.txt", "frame_rgb.png", "profile.csv", "simulation.png"]
+    depth = cv2.imread(str(out / "frame_depth.png"), cv2.IMREAD_UNCHANGED)
+    assert depth.dtype == np.uint16 and depth.shape == (1080, 1920)
+    assert 440 < np.median(depth[depth > 0]) < 520  # mm: the block and table 0.45-0.5 m away
+    intrinsics = json.loads((out / "frame_intrinsics.json").read_text())
+    assert intrinsics == {"width": 1920, "height": 1080, "fx": 1375.0, "fy": 1375.0,
+                          "ppx": 960.0, "ppy": 540.0}
+    assert parse_ur_pose((out / "frame_pose.txt").read_text()).shape == (6,)
+    rows = (out / "profile.csv").read_text().splitlines()
+    assert rows[0] == "x_mm,z_mm" and len(rows) == 1025
+    mask = cv2.imread(str(out / "frame_mask_truth.png"), cv2.IMREAD_GRAYSCALE)
+    assert set(np.unique(mask)) == {0, 255}
+    assert "wrote" in capsys.readouterr().out
+
+
+def test_specimen_command_summarises_and_writes_stl(tmp_path, capsys):
+    stl = tmp_path / "y.stl"
+    assert main(["specimen", "y_branch", "--stl", str(stl)]) == 0
+    out = capsys.readouterr().out
+    assert "crack main: V, length 160.0 mm" in out and "crack branch: U" in out
+    count = int.from_bytes(stl.read_bytes()[80:84], "little")
+    assert count > 1000 and stl.stat().st_size == 84 + 50 * count
+
+
+def test_bench_runs_the_named_benches_and_refuses_unknown_names(capsys):
+    assert main(["bench", "--only", "kinematics", "--quick"]) == 0
+    out = capsys.readouterr().out
+    assert "inverse_us = " in out
+    assert main(["bench", "--only", "warp-drive"]) == 1
+    assert "unknown bench warp-drive" in capsys.readouterr().err

@@ -268,7 +268,9 @@ def test_stl_write_replaces_the_file_whole(tmp_path, monkeypatch):
     def fail(src, dst):
         raise OSError("disk full")
 
-    monkeypatch.setattr(mesh_module.os, "replace", fail)
+    import crackfill.fileio
+
+    monkeypatch.setattr(crackfill.fileio.os, "replace", fail)
     with pytest.raises(OSError, match="disk full"):
         write_stl(target, V, F)
     assert target.read_bytes() == before, "a failed write must leave the old file untouched"

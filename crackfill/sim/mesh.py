@@ -31,8 +31,6 @@ All coordinates are in the specimen frame (origin at the centre of the top face,
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 import time
 from pathlib import Path
 
@@ -40,6 +38,7 @@ import numpy as np
 from scipy.spatial import Delaunay, cKDTree
 
 from crackfill.errors import CrackfillError
+from crackfill.fileio import write_atomic
 
 __all__ = ["specimen_mesh", "write_stl", "mesh_volume", "WALL", "STL_DTYPE",
            "bench_specimen_mesh"]
@@ -183,10 +182,6 @@ def write_stl(path, vertices, faces, *, units: str = "mm") -> Path:
     if len(F) >= 2**32:
         raise CrackfillError(f"write_stl: {len(F)} triangles do not fit a binary STL")
     path = Path(path)
-    if not path.parent.is_dir():
-        raise CrackfillError(f"{path}: folder {path.parent} does not exist; create it first")
-    if path.is_dir():
-        raise CrackfillError(f"{path}: is a folder; give a file name ending in .stl")
 
     tri = V[F] * _STL_UNITS[units]
     normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
@@ -198,22 +193,8 @@ def write_stl(path, vertices, faces, *, units: str = "mm") -> Path:
     header = f"crackfill binary STL, units {units}, {len(F)} triangles".encode("ascii")
     header = header.ljust(80, b" ")
 
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(header)
-            fh.write(np.array([len(F)], dtype="<u4").tobytes())
-            fh.write(records.tobytes())
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    count = np.array([len(F)], dtype="<u4").tobytes()
+    write_atomic(path, header + count + records.tobytes())
     return path
 
 

@@ -1,0 +1,1 @@
+"""Reports and figures: they read results, never compute them."""
