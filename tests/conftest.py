@@ -16,6 +16,17 @@ def bench_toml() -> str:
 
 
 @pytest.fixture
+def with_sim(bench_toml: str):
+    """The default station's text with its [sim] table (the last in the file) replaced."""
+
+    def replace(sim_table: str) -> str:
+        head = bench_toml.split("\n[sim]\n")[0]
+        return head.rstrip("\n") + "\n\n[sim]\n" + sim_table
+
+    return replace
+
+
+@pytest.fixture
 def write_station(tmp_path: Path, bench_toml: str):
     """Write an edited copy of the default station next to a copy of its specimens."""
     import shutil

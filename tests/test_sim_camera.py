@@ -22,15 +22,16 @@ def station():
 
 @pytest.fixture(scope="module")
 def small_cam(station):
-    """480 x 270 version of the station camera (same field of view)."""
+    """480 x 270 version of the station camera (same field of view), without depth bias."""
     return dataclasses.replace(station.camera, width=480, height=270, fx=1375.0 / 4,
-                               fy=1375.0 / 4, cx=240.0, cy=135.0)
+                               fy=1375.0 / 4, cx=240.0, cy=135.0, depth_bias=0.0)
 
 
 @pytest.fixture(scope="module")
 def zoom_cam(station):
     """A 320 x 240 crop around the optical axis at the full focal length (0.3 mm/px)."""
-    return dataclasses.replace(station.camera, width=320, height=240, cx=160.0, cy=120.0)
+    return dataclasses.replace(station.camera, width=320, height=240, cx=160.0, cy=120.0,
+                               depth_bias=0.0)
 
 
 @pytest.fixture(scope="module")

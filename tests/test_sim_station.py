@@ -26,13 +26,13 @@ def laser_flange_pose(station, P_base, yaw=0.0):
 
 
 @pytest.fixture
-def exact_station(write_station, bench_toml):
+def exact_station(write_station, with_sim):
     """The bench station with a perfectly known cell and noise-free sensors."""
-    return load_station(write_station(bench_toml + "\n[sim]\nnoise = false\nrepeatability_mm = 0\n"))
+    return load_station(write_station(with_sim("noise = false\nrepeatability_mm = 0\n")))
 
 
-def test_sim_section_is_validated_with_its_key_path(write_station, bench_toml):
-    station = load_station(write_station(bench_toml + "\n[sim]\nrepeatability_mm = -1\ngrid = 1\n"))
+def test_sim_section_is_validated_with_its_key_path(write_station, with_sim):
+    station = load_station(write_station(with_sim("repeatability_mm = -1\ngrid = 1\n")))
     with pytest.raises(CrackfillError) as err:
         sim_config(station)
     message = str(err.value)
@@ -71,14 +71,14 @@ def test_capture_returns_an_aligned_frame_with_the_pose_reported(exact_station):
 
 
 def test_hand_eye_error_moves_the_image_not_the_reported_pose(exact_station, write_station,
-                                                              bench_toml):
+                                                              with_sim):
     station = small_camera_station(exact_station)
     T_base_camera = geometry.looking_down(station.specimen.T_base_specimen[:3, 3] + [0.03, 0, 0],
                                           standoff=0.45)
     T_base_flange = geometry.flange_pose_for_sensor(station.tool.T_flange_camera, T_base_camera)
     exact = SimStation(station, rng=np.random.default_rng(0)).truth_mask(T_base_flange)
     off_station = small_camera_station(load_station(write_station(
-        bench_toml + "\n[sim]\nnoise = false\nhand_eye_error = { rpy_deg = [0, 1.0, 0] }\n")))
+        with_sim("noise = false\nhand_eye_error = { rpy_deg = [0, 1.0, 0] }\n"))))
     off = SimStation(off_station, rng=np.random.default_rng(0)).truth_mask(T_base_flange)
     cols_exact = np.nonzero(exact.any(axis=0))[0]
     cols_off = np.nonzero(off.any(axis=0))[0]
