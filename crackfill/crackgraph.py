@@ -1,0 +1,169 @@
+"""The crack as a graph of branches between junctions and tips, in the image or the base frame.
+
+``centerline`` builds it in pixels from a mask; ``localize`` carries it into the robot base
+frame (m) and samples it at the station's spacing; ``route`` turns it into strokes. Nodes are
+tips (degree 1) and junctions (degree >= 3); a closed loop has one node of degree 2. A
+branch is the path between two nodes, its first and last points being those nodes.
+
+Image frame points are ``(row, col)`` in pixels (scikit-image order); base frame points are
+``(x, y, z)`` in m.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["Branch", "CrackGraph", "Component", "IMAGE", "BASE"]
+
+IMAGE = "image"
+BASE = "base"
+
+
+@dataclass(frozen=True, eq=False)
+class Branch:
+    """One branch between two nodes.
+
+    Attributes
+    ----------
+    start, end : int
+        Node indices; ``path[0]`` is at node ``start``, ``path[-1]`` at node ``end``.
+    path : (M, 2) or (M, 3) float
+        Points along the branch, M >= 2: (row, col) px in the image frame, (x, y, z) m in the
+        base frame.
+    width : (M,) float
+        Crack width at each point (px in the image frame, m in the base frame).
+    normal : (M, 3) float or None
+        Unit surface normal at each point (base frame only; pointing out of the surface).
+    """
+
+    start: int
+    end: int
+    path: np.ndarray
+    width: np.ndarray
+    normal: np.ndarray | None = None
+
+    @property
+    def length(self) -> float:
+        """Length along the path (px or m)."""
+        return float(np.linalg.norm(np.diff(self.path, axis=0), axis=1).sum())
+
+
+@dataclass(frozen=True)
+class Component:
+    """A connected crack an operator can pick: its id, branches, length and mean width."""
+
+    id: int
+    branches: tuple[int, ...]
+    length: float
+    mean_width: float
+
+
+@dataclass(frozen=True, eq=False)
+class CrackGraph:
+    """Branches and nodes of every crack found in one image.
+
+    Attributes
+    ----------
+    frame : {"image", "base"}
+        What the coordinates are.
+    nodes : (K, 2) or (K, 3) float
+        Node positions (tips and junctions).
+    branches : tuple of Branch
+    component : (B,) int
+        Component id of each branch; ids are 0..C-1, numbered by decreasing length.
+    """
+
+    frame: str
+    nodes: np.ndarray
+    branches: tuple[Branch, ...]
+    component: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+
+    def __post_init__(self):
+        if self.frame not in (IMAGE, BASE):
+            raise ValueError(f"frame must be {IMAGE!r} or {BASE!r}, got {self.frame!r}")
+        dim = 2 if self.frame == IMAGE else 3
+        nodes = np.asarray(self.nodes, dtype=float).reshape(-1, dim)
+        object.__setattr__(self, "nodes", nodes)
+        component = np.asarray(self.component, dtype=int)
+        if component.shape != (len(self.branches),):
+            raise ValueError(f"component must have one id per branch ({len(self.branches)}), "
+                             f"got shape {component.shape}")
+        object.__setattr__(self, "component", component)
+        for i, b in enumerate(self.branches):
+            if b.path.ndim != 2 or b.path.shape[1] != dim or len(b.path) < 2:
+                raise ValueError(f"branch {i}: path must be (M >= 2, {dim}), got {b.path.shape}")
+            if not (0 <= b.start < len(nodes) and 0 <= b.end < len(nodes)):
+                raise ValueError(f"branch {i}: node index out of range")
+
+    @property
+    def n_components(self) -> int:
+        return int(self.component.max()) + 1 if len(self.component) else 0
+
+    def components(self) -> list[Component]:
+        """The components with their ids, branches, total lengths and mean widths."""
+        out = []
+        for cid in range(self.n_components):
+            idx = tuple(int(i) for i in np.flatnonzero(self.component == cid))
+            lengths = np.array([self.branches[i].length for i in idx])
+            widths = np.array([float(np.mean(self.branches[i].width)) for i in idx])
+            mean_width = float(np.average(widths, weights=np.maximum(lengths, 1e-12)))
+            out.append(Component(cid, idx, float(lengths.sum()), mean_width))
+        return out
+
+    def degree(self) -> np.ndarray:
+        """Number of branch ends at each node (a loop counts twice)."""
+        deg = np.zeros(len(self.nodes), dtype=int)
+        for b in self.branches:
+            deg[b.start] += 1
+            deg[b.end] += 1
+        return deg
+
+    def select(self, component_ids) -> "CrackGraph":
+        """Only the branches of the given components (ids renumbered 0.. in the given order)."""
+        keep = [int(c) for c in component_ids]
+        branches, comp = [], []
+        for new_id, cid in enumerate(keep):
+            for i in np.flatnonzero(self.component == cid):
+                branches.append(self.branches[i])
+                comp.append(new_id)
+        return CrackGraph(self.frame, self.nodes, tuple(branches), np.array(comp, dtype=int))
+
+    # ---- JSON -------------------------------------------------------------------------------
+
+    def to_dict(self) -> dict:
+        return {
+            "frame": self.frame,
+            "units": "px (row, col)" if self.frame == IMAGE else "m (x, y, z) in the base frame",
+            "nodes": self.nodes.tolist(),
+            "components": [
+                {"id": c.id, "branches": list(c.branches), "length": c.length,
+                 "mean_width": c.mean_width} for c in self.components()
+            ],
+            "branches": [
+                {"start": b.start, "end": b.end, "component": int(cid), "path": b.path.tolist(),
+                 "width": np.asarray(b.width).tolist(),
+                 **({"normal": b.normal.tolist()} if b.normal is not None else {})}
+                for b, cid in zip(self.branches, self.component)
+            ],
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "CrackGraph":
+        branches = tuple(
+            Branch(int(b["start"]), int(b["end"]), np.asarray(b["path"], dtype=float),
+                   np.asarray(b["width"], dtype=float),
+                   np.asarray(b["normal"], dtype=float) if "normal" in b else None)
+            for b in data["branches"]
+        )
+        component = np.array([int(b["component"]) for b in data["branches"]], dtype=int)
+        return cls(data["frame"], np.asarray(data["nodes"], dtype=float), branches, component)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=1) + "\n"
+
+    @classmethod
+    def from_json(cls, text: str) -> "CrackGraph":
+        return cls.from_dict(json.loads(text))

@@ -1,0 +1,241 @@
+"""From crack pixels to points in the robot base frame (paper section 3.2.4, Eq. 5-7).
+
+Pinhole deprojection of pixel ``(u, v) = (col, row)`` at depth ``z``::
+
+    X = (u - cx) * z / fx,   Y = (v - cy) * z / fy,   Z = z                       (Eq. 6)
+    P_base = T_base_flange @ T_flange_camera @ P_camera                            (Eq. 7)
+
+The depth of a crack point is the surface level *beside* the crack: the median of valid depth
+in a window around the pixel, leaving out the crack itself (dilated) and holes. The groove
+floor is deeper and the D435 loses it behind the groove walls; the nozzle needs the surface.
+The window grows until it holds enough valid pixels. Normals come from a plane fitted to the
+surface around each point. Branch paths are then smoothed along their length and resampled
+every ``spacing`` metres measured along the 3-D path, so waypoint spacing is in millimetres
+on the surface, not in pixels.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.ndimage import binary_dilation, gaussian_filter1d
+
+from crackfill import geometry
+from crackfill.crackgraph import BASE, IMAGE, Branch, CrackGraph
+from crackfill.errors import CrackfillError
+from crackfill.sensors import RGBDFrame
+
+__all__ = [
+    "deproject", "project", "robust_depth", "surface_normals", "localize", "resample_path",
+]
+
+
+def deproject(rc, z, K) -> np.ndarray:
+    """Camera-frame points (N, 3) in m of pixels ``rc`` (N, 2) as (row, col) at depths ``z`` (N,).
+
+    Examples
+    --------
+    >>> K = np.array([[1000.0, 0, 640], [0, 1000.0, 360], [0, 0, 1]])
+    >>> deproject([[360.0, 740.0]], [0.5], K).round(3).tolist()
+    [[0.05, 0.0, 0.5]]
+    """
+    rc = np.atleast_2d(np.asarray(rc, dtype=float))
+    z = np.asarray(z, dtype=float).reshape(-1)
+    X = (rc[:, 1] - K[0, 2]) * z / K[0, 0]
+    Y = (rc[:, 0] - K[1, 2]) * z / K[1, 1]
+    return np.column_stack([X, Y, z])
+
+
+def project(P_camera, K) -> np.ndarray:
+    """Pixels (N, 2) as (row, col) of camera-frame points (N, 3); inverse of :func:`deproject`."""
+    P = np.atleast_2d(np.asarray(P_camera, dtype=float))
+    col = K[0, 0] * P[:, 0] / P[:, 2] + K[0, 2]
+    row = K[1, 1] * P[:, 1] / P[:, 2] + K[1, 2]
+    return np.column_stack([row, col])
+
+
+def _windows(image: np.ndarray, rc: np.ndarray, half: int) -> np.ndarray:
+    """Patches (N, 2h+1, 2h+1) around integer pixels, NaN-padded at the border."""
+    padded = np.pad(image.astype(np.float64), half, constant_values=np.nan)
+    r = np.round(rc[:, 0]).astype(int) + half
+    c = np.round(rc[:, 1]).astype(int) + half
+    offsets = np.arange(-half, half + 1)
+    return padded[r[:, None, None] + offsets[None, :, None], c[:, None, None] + offsets[None, None, :]]
+
+
+def robust_depth(depth, rc, *, exclude=None, window_px: int = 9, max_window_px: int = 61,
+                 min_valid: int = 12) -> np.ndarray:
+    """Median of valid depth (m) around each pixel; NaN where none is found.
+
+    Parameters
+    ----------
+    depth : (H, W) float
+        Depth in m, 0 (or NaN) where there is no measurement.
+    rc : (N, 2) float
+        Pixels as (row, col).
+    exclude : (H, W) bool, optional
+        Pixels not to use (the crack itself).
+    window_px, max_window_px : int
+        First and largest window side; the window doubles until ``min_valid`` pixels count.
+    """
+    depth = np.asarray(depth, dtype=np.float64)
+    valid = np.isfinite(depth) & (depth > 0)
+    if exclude is not None:
+        valid &= ~np.asarray(exclude, dtype=bool)
+    usable = np.where(valid, depth, np.nan)
+    rc = np.atleast_2d(np.asarray(rc, dtype=float))
+    h, w = depth.shape
+    rc = np.column_stack([np.clip(rc[:, 0], 0, h - 1), np.clip(rc[:, 1], 0, w - 1)])
+    z = np.full(len(rc), np.nan)
+    todo = np.arange(len(rc))
+    side = window_px
+    while len(todo) and side <= max_window_px:
+        patches = _windows(usable, rc[todo], side // 2).reshape(len(todo), -1)
+        count = np.isfinite(patches).sum(axis=1)
+        ok = count >= min_valid
+        if np.any(ok):
+            z[todo[ok]] = np.nanmedian(patches[ok], axis=1)
+        todo = todo[~ok]
+        side = side * 2 + 1
+    return z
+
+
+def surface_normals(depth, rc, K, *, exclude=None, window_px: int = 31) -> np.ndarray:
+    """Unit normals (N, 3) in the camera frame of the surface around each pixel.
+
+    A plane is fitted (least squares) to the deprojected valid pixels of a window; the normal
+    points towards the camera. Where too few pixels are valid the optical axis is returned
+    reversed, ``(0, 0, -1)``.
+    """
+    depth = np.asarray(depth, dtype=np.float64)
+    valid = np.isfinite(depth) & (depth > 0)
+    if exclude is not None:
+        valid &= ~np.asarray(exclude, dtype=bool)
+    usable = np.where(valid, depth, np.nan)
+    rc = np.atleast_2d(np.asarray(rc, dtype=float))
+    h, w = depth.shape
+    rc = np.column_stack([np.clip(rc[:, 0], 0, h - 1), np.clip(rc[:, 1], 0, w - 1)])
+    half = window_px // 2
+    patches = _windows(usable, rc, half)
+    offsets = np.arange(-half, half + 1, dtype=float)
+    rows = np.round(rc[:, 0])[:, None, None] + offsets[None, :, None]
+    cols = np.round(rc[:, 1])[:, None, None] + offsets[None, None, :]
+    rows, cols = np.broadcast_arrays(rows, cols)
+    Z = patches
+    X = (cols - K[0, 2]) * Z / K[0, 0]
+    Y = (rows - K[1, 2]) * Z / K[1, 1]
+    normals = np.tile([0.0, 0.0, -1.0], (len(rc), 1))
+    for i in range(len(rc)):
+        good = np.isfinite(Z[i])
+        if good.sum() < 8:
+            continue
+        pts = np.column_stack([X[i][good], Y[i][good], Z[i][good]])
+        centred = pts - pts.mean(axis=0)
+        _, _, vt = np.linalg.svd(centred, full_matrices=False)
+        n = vt[-1]
+        if n @ pts.mean(axis=0) > 0:  # towards the camera (the camera is at the origin)
+            n = -n
+        normals[i] = n / np.linalg.norm(n)
+    return normals
+
+
+def resample_path(path, spacing: float, *, smooth: float = 0.0) -> np.ndarray:
+    """Points every ``spacing`` (same unit as ``path``) along a polyline, both ends kept.
+
+    With ``smooth`` > 0, positions are first low-passed along the arc length with a Gaussian
+    of that sigma (same unit), the end points held fixed.
+    """
+    path = np.asarray(path, dtype=float)
+    seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    keep = np.concatenate([[True], seg > 1e-12])
+    path = path[keep]
+    if len(path) < 2:
+        return np.repeat(path[:1], 2, axis=0)
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+    if smooth > 0 and s[-1] > 0:
+        step = min(spacing, smooth) / 4
+        s_even = np.linspace(0.0, s[-1], max(int(np.ceil(s[-1] / step)), 2) + 1)
+        even = np.column_stack([np.interp(s_even, s, path[:, k]) for k in range(path.shape[1])])
+        sigma = smooth / (s_even[1] - s_even[0])
+        ends = even[[0, -1]].copy()
+        # remove the chord before filtering so the ends stay put (no shrink at the tips)
+        chord = ends[0] + np.outer(s_even / s_even[-1], ends[1] - ends[0])
+        even = chord + gaussian_filter1d(even - chord, sigma, axis=0, mode="constant")
+        even[0], even[-1] = ends
+        path = even
+        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+    n = max(int(round(s[-1] / spacing)), 1)
+    targets = np.linspace(0.0, s[-1], n + 1)
+    return np.column_stack([np.interp(targets, s, path[:, k]) for k in range(path.shape[1])])
+
+
+def localize(graph: CrackGraph, frame: RGBDFrame, T_flange_camera, *, spacing: float,
+             mask=None, smooth: float = 2e-3, depth_window_px: int = 9,
+             normal_window_px: int = 31) -> CrackGraph:
+    """Carry an image-frame crack graph into the robot base frame and sample its waypoints.
+
+    Parameters
+    ----------
+    graph : CrackGraph
+        Frame "image", from :func:`crackfill.centerline.extract`.
+    frame : RGBDFrame
+        The capture the graph was found in (depth, K, flange pose at capture).
+    T_flange_camera : (4, 4)
+        The hand-eye transform the station believes.
+    spacing : float
+        Waypoint spacing along the crack on the surface, m.
+    mask : (H, W) bool, optional
+        The crack mask; its pixels (dilated) are left out of the depth estimate so that the
+        waypoints lie on the surface beside the crack.
+    smooth : float
+        Sigma (m) of the smoothing along each branch before resampling.
+
+    Returns
+    -------
+    CrackGraph
+        Frame "base": nodes (K, 3) m, each branch's path resampled every ``spacing``, widths in
+        m, unit normals (base frame, out of the surface).
+
+    Raises
+    ------
+    CrackfillError
+        When the depth has no valid pixel, or a branch has no valid depth near it.
+    """
+    if graph.frame != IMAGE:
+        raise CrackfillError(f"localize needs an image-frame crack graph, got frame {graph.frame!r}")
+    depth = np.asarray(frame.depth, dtype=np.float64)
+    if not np.any(np.isfinite(depth) & (depth > 0)):
+        raise CrackfillError("the depth image has no valid pixel (all 0 or NaN): check that the "
+                             "depth stream was recorded and aligned to colour")
+    K = np.asarray(frame.K, dtype=float)
+    T_base_camera = np.asarray(frame.T_base_flange, dtype=float) @ np.asarray(T_flange_camera)
+    exclude = None
+    if mask is not None:
+        exclude = binary_dilation(np.asarray(mask, dtype=bool), iterations=3)
+
+    def to_base(rc, what):
+        z = robust_depth(depth, rc, exclude=exclude, window_px=depth_window_px)
+        if not np.any(np.isfinite(z)):
+            raise CrackfillError(f"{what}: no valid depth near the crack; the depth image has "
+                                 "holes there (move the camera or check the depth stream)")
+        if np.any(~np.isfinite(z)):
+            idx = np.arange(len(z))
+            good = np.isfinite(z)
+            z = np.interp(idx, idx[good], z[good])
+        return geometry.apply(T_base_camera, deproject(rc, z, K)), z
+
+    nodes_base, _ = to_base(graph.nodes, "crack nodes") if len(graph.nodes) else (np.zeros((0, 3)), None)
+    R_base_camera = T_base_camera[:3, :3]
+    T_camera_base = geometry.invert(T_base_camera)
+    branches = []
+    for i, b in enumerate(graph.branches):
+        P_base, z = to_base(b.path, f"branch {i} (component {graph.component[i]})")
+        P_base[0], P_base[-1] = nodes_base[b.start], nodes_base[b.end]
+        width_m = np.asarray(b.width, dtype=float) * z / K[0, 0]
+        path = resample_path(P_base, spacing, smooth=smooth)
+        s_old = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(P_base, axis=0), axis=1))])
+        s_new = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+        width = np.interp(s_new * (s_old[-1] / max(s_new[-1], 1e-12)), s_old, width_m)
+        rc = project(geometry.apply(T_camera_base, path), K)
+        normals = surface_normals(depth, rc, K, exclude=exclude, window_px=normal_window_px)
+        branches.append(Branch(b.start, b.end, path, width, normals @ R_base_camera.T))
+    return CrackGraph(BASE, nodes_base, tuple(branches), graph.component)

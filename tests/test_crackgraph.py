@@ -1,0 +1,51 @@
+import numpy as np
+import pytest
+
+from crackfill.crackgraph import BASE, IMAGE, Branch, CrackGraph
+
+
+def y_graph():
+    nodes = np.array([[0.0, 0.0], [0.0, 10.0], [10.0, 20.0], [-10.0, 20.0], [50.0, 50.0],
+                      [50.0, 53.0]])
+    b = [Branch(0, 1, np.array([[0.0, 0.0], [0.0, 10.0]]), np.array([2.0, 2.0])),
+         Branch(1, 2, np.array([[0.0, 10.0], [10.0, 20.0]]), np.array([4.0, 4.0])),
+         Branch(1, 3, np.array([[0.0, 10.0], [-10.0, 20.0]]), np.array([4.0, 4.0])),
+         Branch(4, 5, np.array([[50.0, 50.0], [50.0, 53.0]]), np.array([1.0, 1.0]))]
+    return CrackGraph(IMAGE, nodes, tuple(b), [0, 0, 0, 1])
+
+
+def test_components_sum_lengths_and_weight_widths_by_length():
+    comps = y_graph().components()
+    assert [c.id for c in comps] == [0, 1]
+    assert comps[0].branches == (0, 1, 2)
+    assert comps[0].length == pytest.approx(10 + 2 * np.hypot(10, 10))
+    expected = (2 * 10 + 4 * 2 * np.hypot(10, 10)) / comps[0].length
+    assert comps[0].mean_width == pytest.approx(expected)
+    assert y_graph().degree().tolist() == [1, 3, 1, 1, 1, 1]
+
+
+def test_json_round_trip_keeps_everything():
+    graph = y_graph()
+    again = CrackGraph.from_json(graph.to_json())
+    assert again.frame == IMAGE
+    np.testing.assert_array_equal(again.nodes, graph.nodes)
+    assert [b.start for b in again.branches] == [0, 1, 1, 4]
+    np.testing.assert_array_equal(again.component, graph.component)
+    base = CrackGraph(BASE, np.zeros((2, 3)), (Branch(0, 1, np.eye(3)[:2], np.ones(2),
+                                                      np.tile([0, 0, 1.0], (2, 1))),), [0])
+    again = CrackGraph.from_json(base.to_json())
+    np.testing.assert_array_equal(again.branches[0].normal, base.branches[0].normal)
+
+
+def test_select_keeps_the_chosen_components_renumbered():
+    picked = y_graph().select([1])
+    assert len(picked.branches) == 1 and picked.component.tolist() == [0]
+
+
+def test_bad_graphs_are_refused_with_the_branch_named():
+    with pytest.raises(ValueError, match="frame"):
+        CrackGraph("camera", np.zeros((0, 2)), (), [])
+    with pytest.raises(ValueError, match="branch 0: path"):
+        CrackGraph(IMAGE, np.zeros((2, 2)), (Branch(0, 1, np.zeros((1, 2)), np.ones(1)),), [0])
+    with pytest.raises(ValueError, match="one id per branch"):
+        CrackGraph(IMAGE, np.zeros((2, 2)), (Branch(0, 1, np.zeros((2, 2)), np.ones(2)),), [])
