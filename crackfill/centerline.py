@@ -1,0 +1,861 @@
+"""From a binary crack mask to a graph of branches and junctions, in pixels.
+
+The paper (section 3.2.2) thresholds the segmentation mask, skeletonizes it and keeps the
+skeleton pixels. This module does the same for any shape: several cracks per image, branches,
+crossings and closed loops, and it returns a :class:`crackfill.crackgraph.CrackGraph` in the
+``"image"`` frame whose branches are ordered pixel paths with a width at each point.
+
+Steps of :func:`extract`:
+
+1. validate the mask (2-D, bool or 0/1);
+2. clean it: an opening and a closing with a 3x3 cross smooth the outline (parts narrower
+   than the opening, such as thin crack tips, are kept), then holes of at most
+   ``fill_holes_px`` pixels are filled;
+3. skeletonize (:func:`skimage.morphology.skeletonize`), thin the result to an 8-connected
+   curve with no redundant pixels, and trace it: pixels with one neighbour are tips, pixels
+   with three or more are junctions (touching junction pixels make one node at their mean
+   position), every chain of pixels between two nodes is a branch, a closed loop without a
+   node gets one node of degree 2, isolated pixels are dropped;
+4. merge junctions whose inscribed discs overlap (a crossing that the skeleton splits into
+   two close junctions becomes one node of degree 4), and prune spurs: a tip branch whose
+   other end is a junction and that is shorter than the spur length is removed,
+   iteratively; nodes left with degree 2 are dissolved (their two branches joined). A
+   junction left with one branch becomes a tip; there the best continuation of that branch
+   is kept if it reaches beyond the junction's disc, so a crack's ends are not pruned away;
+5. redo the last half-width of every free end, where a skeleton hooks into a corner or
+   stops early: the end is the centre of the last inscribed disc, half a width before the
+   mask's edge along the branch's own direction (on the image border for a crack leaving
+   the image);
+6. drop components shorter (total branch length) than ``min_length_px``;
+7. smooth each path with a moving average that keeps its end points and sample the width:
+   ``2 * EDT - 1`` px of the cleaned mask (the Euclidean distance transform measures to the
+   centre of the nearest background pixel, half a pixel beyond the edge), or ``width_map``;
+8. number the components 0..C-1 by decreasing total length.
+
+So a square end of a crack of width w is shortened by w/2 (the medial axis ends there) and a
+round end (a cap of radius w/2) keeps its full axis, up to the centre of the cap.
+"""
+
+from __future__ import annotations
+
+import heapq
+
+import numpy as np
+from scipy import ndimage
+from skimage.draw import line as _draw_line
+from skimage.morphology import skeletonize
+
+from crackfill.crackgraph import IMAGE, Branch, CrackGraph
+from crackfill.errors import CrackfillError
+
+__all__ = ["extract", "clean", "skeleton", "draw_graph"]
+
+_EIGHT = np.ones((3, 3), dtype=bool)
+_CROSS = ndimage.generate_binary_structure(2, 1)
+# ring of the 8 neighbours, clockwise from north: (d_row, d_col)
+_RING = ((-1, 0), (-1, 1), (0, 1), (1, 1), (1, 0), (1, -1), (0, -1), (-1, -1))
+_MIN_SPUR_PX = 10.0
+_SPUR_FACTOR = 1.5
+_TIP_BEND = 0.5
+_HOOK_COS = float(np.cos(np.radians(30.0)))
+_THIN_KEEP_PX = 6  # pixels cut by the opening that are kept: groups of at least this many
+
+
+# ---- input checks ---------------------------------------------------------------------------
+
+def _check_mask(mask) -> np.ndarray:
+    arr = np.asarray(mask)
+    if arr.ndim != 2:
+        raise CrackfillError(f"centerline: mask must be a 2-D (H, W) image, got shape "
+                             f"{arr.shape}; pass one crack mask per call")
+    if arr.dtype == bool:
+        return arr
+    if not (np.issubdtype(arr.dtype, np.integer) or np.issubdtype(arr.dtype, np.floating)):
+        raise CrackfillError(f"centerline: mask has dtype {arr.dtype}; pass a bool or 0/1 array")
+    if arr.size and not np.all((arr == 0) | (arr == 1)):
+        lo, hi = np.nanmin(arr), np.nanmax(arr)
+        raise CrackfillError(f"centerline: mask has values other than 0 and 1 (range {lo:g} to "
+                             f"{hi:g}); threshold it first, e.g. mask > 127 for a 0/255 image")
+    return arr.astype(bool)
+
+
+def _check_number(name: str, value, *, allow_none: bool = False) -> float | None:
+    if value is None and allow_none:
+        return None
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise CrackfillError(f"centerline: {name} = {value!r} is not a number; "
+                             "give a length in pixels >= 0") from None
+    if not np.isfinite(v) or v < 0:
+        raise CrackfillError(f"centerline: {name} = {value!r}; give a finite length in "
+                             "pixels >= 0")
+    return v
+
+
+# ---- cleaning -------------------------------------------------------------------------------
+
+def _fill_holes(mask: np.ndarray, max_area: int) -> np.ndarray:
+    """Fill background regions (4-connected) of at most ``max_area`` px not touching the
+    border (like ``skimage.morphology.remove_small_holes(max_size=...)``)."""
+    if max_area <= 0 or mask.all() or not mask.any():
+        return mask
+    labels, n = ndimage.label(~mask, structure=_CROSS)
+    if n == 0:
+        return mask
+    sizes = np.bincount(labels.ravel(), minlength=n + 1)
+    border = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
+    small = sizes <= max_area
+    small[0] = False
+    small[border] = False
+    return mask | small[labels]
+
+
+def clean(mask, *, fill_holes_px: int = 64) -> np.ndarray:
+    """The mask the skeleton is taken from: smoothed outline, pinholes filled.
+
+    An opening with a 3x3 cross removes protrusions of a few pixels (they would make spurs)
+    but parts narrower than 3 px that it would cut are kept whole (groups of at least six
+    pixels), so thin crack tips stay connected; a closing with the same cross fills
+    one-pixel notches; then holes of at most ``fill_holes_px`` pixels are filled.
+
+    Parameters
+    ----------
+    mask : (H, W) bool or 0/1 array
+    fill_holes_px : int
+        Largest hole area (px) that is filled; 0 fills none.
+
+    Returns
+    -------
+    (H, W) bool
+    """
+    m = _check_mask(mask)
+    holes = _check_number("fill_holes_px", fill_holes_px)
+    if not m.any():
+        return m.copy()
+    opened = ndimage.binary_opening(m, structure=_CROSS)
+    lost = m & ~opened
+    if lost.any():
+        labels, n = ndimage.label(lost, structure=_EIGHT)
+        keep = np.bincount(labels.ravel(), minlength=n + 1) >= _THIN_KEEP_PX
+        keep[0] = False
+        opened |= keep[labels]
+    closed = opened | ndimage.binary_closing(opened, structure=_CROSS)
+    return _fill_holes(closed, int(round(holes)))
+
+
+# ---- skeleton ---------------------------------------------------------------------------------
+
+def _ring_lut() -> np.ndarray:
+    """For each 8-neighbourhood code: may the centre pixel go without changing topology?
+
+    True when the centre is a simple point (one 8-component of foreground and one
+    4-component of background, touching it, in its ring) and has three or more foreground
+    neighbours, or two that are its 4-neighbours (the corner of an L). A pixel with two
+    neighbours that touch each other otherwise ends a line and stays, so that removing one
+    pixel never makes the next removable: ends are not eaten away.
+    """
+    lut = np.zeros(256, dtype=bool)
+    for code in range(256):
+        fg = [(code >> k) & 1 for k in range(8)]
+        if sum(fg) < 2:
+            continue
+
+        def components(members, adjacent):
+            parent = {k: k for k in members}
+
+            def find(k):
+                while parent[k] != k:
+                    k = parent[k]
+                return k
+
+            for a in members:
+                for b in members:
+                    if a < b and adjacent(_RING[a], _RING[b]):
+                        parent[find(a)] = find(b)
+            return {k: find(k) for k in members}
+
+        fg_k = [k for k in range(8) if fg[k]]
+        bg_k = [k for k in range(8) if not fg[k]]
+        fg_c = components(fg_k, lambda a, b: max(abs(a[0] - b[0]), abs(a[1] - b[1])) == 1)
+        bg_c = components(bg_k, lambda a, b: abs(a[0] - b[0]) + abs(a[1] - b[1]) == 1)
+        n_fg = len(set(fg_c.values()))
+        n_bg = len({bg_c[k] for k in bg_k if k % 2 == 0})  # background 4-adjacent to centre
+        corner = len(fg_k) == 2 and all(k % 2 == 0 for k in fg_k)   # the corner of an L
+        lut[code] = n_fg == 1 and n_bg == 1 and (len(fg_k) >= 3 or corner)
+    return lut
+
+
+_REMOVABLE = _ring_lut()
+_CODE_WEIGHTS = np.zeros((3, 3), dtype=np.int32)
+for _k, (_dr, _dc) in enumerate(_RING):
+    _CODE_WEIGHTS[1 + _dr, 1 + _dc] = 1 << _k
+
+
+def _thin_minimal(sk: np.ndarray) -> np.ndarray:
+    """Remove redundant pixels (staircase corners, 2x2 blocks) from a skeleton, one at a time,
+    keeping its topology and its tips."""
+    pad = np.pad(sk, 1)
+    W = pad.shape[1]
+    flat = pad.ravel()
+    offsets = [dr * W + dc for dr, dc in _RING]
+    while True:
+        codes = ndimage.correlate(pad.astype(np.int32), _CODE_WEIGHTS, mode="constant")
+        cand = np.flatnonzero(pad.ravel() & _REMOVABLE[codes.ravel()])
+        removed = False
+        for p in cand:
+            code = 0
+            for k, o in enumerate(offsets):
+                if flat[p + o]:
+                    code |= 1 << k
+            if _REMOVABLE[code]:
+                flat[p] = False
+                removed = True
+        if not removed:
+            break
+    return pad[1:-1, 1:-1]
+
+
+def skeleton(mask, *, fill_holes_px: int = 64) -> np.ndarray:
+    """One-pixel, 8-connected skeleton of the cleaned mask (the curve :func:`extract` traces).
+
+    Parameters
+    ----------
+    mask : (H, W) bool or 0/1 array
+    fill_holes_px : int
+        Largest hole area (px) filled before skeletonizing.
+
+    Returns
+    -------
+    (H, W) bool
+        No 2x2 block of pixels and no redundant corner (a pixel with three or more
+        neighbours, or at the corner of an L, that could go without changing the topology).
+    """
+    cleaned = clean(mask, fill_holes_px=fill_holes_px)
+    return _skeleton_of(cleaned)
+
+
+def _skeleton_of(cleaned: np.ndarray) -> np.ndarray:
+    if not cleaned.any():
+        return cleaned.copy()
+    return _thin_minimal(skeletonize(cleaned))
+
+
+# ---- the working graph --------------------------------------------------------------------
+
+class _Graph:
+    """Mutable graph used while building: nodes with positions, edges with pixel paths."""
+
+    def __init__(self):
+        self.pos: dict[int, np.ndarray] = {}
+        self.edges: dict[int, list] = {}      # id -> [a, b, path (M, 2)]
+        self.inc: dict[int, list[int]] = {}   # node -> edge ids (a loop twice)
+        self._n = 0
+        self._e = 0
+
+    def add_node(self, p) -> int:
+        n = self._n
+        self._n += 1
+        self.pos[n] = np.asarray(p, dtype=float)
+        self.inc[n] = []
+        return n
+
+    def add_edge(self, a: int, b: int, path: np.ndarray) -> int:
+        e = self._e
+        self._e += 1
+        self.edges[e] = [a, b, np.asarray(path, dtype=float)]
+        self.inc[a].append(e)
+        self.inc[b].append(e)
+        return e
+
+    def remove_edge(self, e: int) -> None:
+        a, b, _ = self.edges.pop(e)
+        self.inc[a].remove(e)
+        self.inc[b].remove(e)
+
+    def remove_node(self, n: int) -> None:
+        assert not self.inc[n]
+        del self.pos[n], self.inc[n]
+
+    def degree(self, n: int) -> int:
+        return len(self.inc[n])
+
+    def path_from(self, e: int, n: int) -> np.ndarray:
+        """Path of edge e starting at node n."""
+        a, _, path = self.edges[e]
+        return path if a == n else path[::-1]
+
+    def other(self, e: int, n: int) -> int:
+        a, b, _ = self.edges[e]
+        return b if a == n else a
+
+
+def _length(path: np.ndarray) -> float:
+    return float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
+
+
+def _arc(path: np.ndarray) -> np.ndarray:
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+
+
+def _cut(path: np.ndarray, length: float) -> np.ndarray:
+    """The first ``length`` of a path (its last point interpolated)."""
+    s = _arc(path)
+    k = int(np.searchsorted(s, length))
+    if k >= len(path):
+        return path
+    if k == 0:
+        return path[:1]
+    t = (length - s[k - 1]) / max(s[k] - s[k - 1], 1e-12)
+    return np.vstack([path[:k], path[k - 1] + t * (path[k] - path[k - 1])])
+
+
+def _densify(path: np.ndarray, step: float = 1.0) -> np.ndarray:
+    """Insert points on straight segments so that consecutive points are <= 1.5 px apart
+    (gaps over 1.5 px are cut into steps of at most ``step``)."""
+    d = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    if not np.any(d > 1.5):
+        return path
+    out = [path[:1]]
+    for i, di in enumerate(d):
+        if di > 1.5:
+            n = int(np.ceil(di / step))
+            t = (np.arange(1, n + 1) / n)[:, None]
+            out.append(path[i] + t * (path[i + 1] - path[i]))
+        else:
+            out.append(path[i + 1:i + 2])
+    return np.vstack(out)
+
+
+def _trace(sk: np.ndarray) -> _Graph:
+    """Graph of a thin skeleton: nodes at tips and junction clusters, edges along chains."""
+    g = _Graph()
+    pad = np.pad(sk.astype(bool), 1)
+    W2 = pad.shape[1]
+    flat = pad.ravel()
+    count = (ndimage.correlate(pad.astype(np.int32), np.array([[1, 1, 1], [1, 0, 1], [1, 1, 1]]),
+                               mode="constant") * pad).ravel()
+    offsets = [dr * W2 + dc for dr, dc in _RING]
+
+    def rc(p):  # flat index in the padded image -> (row, col) in the original
+        return np.array(divmod(int(p), W2), dtype=float) - 1.0
+
+    node_of = np.full(flat.size, -1, dtype=np.int64)
+    junction = pad & (count >= 3).reshape(pad.shape)
+    labels, nj = ndimage.label(junction, structure=_EIGHT)
+    if nj:
+        idx = np.flatnonzero(labels.ravel())
+        lab = labels.ravel()[idx]
+        r, c = np.divmod(idx, W2)
+        cnt = np.bincount(lab, minlength=nj + 1)[1:]
+        mr = np.bincount(lab, weights=r, minlength=nj + 1)[1:] / cnt - 1.0
+        mc = np.bincount(lab, weights=c, minlength=nj + 1)[1:] / cnt - 1.0
+        ids = [g.add_node((mr[k], mc[k])) for k in range(nj)]
+        node_of[idx] = np.asarray(ids)[lab - 1]
+    for p in np.flatnonzero(flat & (count == 1)):
+        node_of[p] = g.add_node(rc(p))
+
+    visited = np.zeros(flat.size, dtype=bool)
+    direct = set()
+    for p in np.flatnonzero(node_of >= 0):
+        a = int(node_of[p])
+        for o in offsets:
+            q = p + o
+            if not flat[q]:
+                continue
+            if node_of[q] >= 0:
+                b = int(node_of[q])
+                key = (min(p, q), max(p, q))
+                if b != a and key not in direct:
+                    direct.add(key)
+                    g.add_edge(a, b, _densify(np.array([g.pos[a], g.pos[b]])))
+                continue
+            if visited[q]:
+                continue
+            chain = [q]
+            visited[q] = True
+            prev, cur = p, q
+            while True:
+                nxt = -1
+                for o2 in offsets:
+                    r = cur + o2
+                    if r != prev and flat[r]:
+                        nxt = r
+                        break
+                if nxt < 0:  # cannot happen for a chain pixel (two neighbours); be safe
+                    break
+                if node_of[nxt] >= 0:
+                    break
+                visited[nxt] = True
+                chain.append(nxt)
+                prev, cur = cur, nxt
+            if nxt < 0:
+                continue
+            b = int(node_of[nxt])
+            pts = np.vstack([g.pos[a], np.array([rc(x) for x in chain]), g.pos[b]])
+            g.add_edge(a, b, _densify(pts))
+
+    # closed loops with no node: one node of degree 2 at the first pixel in raster order
+    for p in np.flatnonzero(flat & (count == 2) & ~visited & (node_of < 0)):
+        if visited[p]:
+            continue
+        visited[p] = True
+        chain = [p]
+        prev = p
+        cur = next(p + o for o in offsets if flat[p + o])
+        for _ in range(int(pad.sum())):
+            if cur == p:
+                break
+            visited[cur] = True
+            chain.append(cur)
+            nxt = next((cur + o for o in offsets if flat[cur + o] and cur + o != prev), p)
+            prev, cur = cur, nxt
+        if len(chain) >= 3:
+            n = g.add_node(rc(p))
+            g.add_edge(n, n, np.array([rc(x) for x in chain + [p]]))
+    return g
+
+
+# ---- graph simplification -------------------------------------------------------------------
+
+def _sample(img: np.ndarray, pts: np.ndarray, order: int = 1) -> np.ndarray:
+    return ndimage.map_coordinates(img, np.atleast_2d(pts).T, order=order, mode="nearest")
+
+
+def _at(img: np.ndarray, p) -> float:
+    """Bilinear value of an image at one (row, col) point (clamped to the image)."""
+    H, W = img.shape
+    r = min(max(float(p[0]), 0.0), H - 1.0)
+    c = min(max(float(p[1]), 0.0), W - 1.0)
+    r0, c0 = min(int(r), H - 2) if H > 1 else 0, min(int(c), W - 2) if W > 1 else 0
+    fr, fc = r - r0, c - c0
+    r1, c1 = min(r0 + 1, H - 1), min(c0 + 1, W - 1)
+    return float((img[r0, c0] * (1 - fc) + img[r0, c1] * fc) * (1 - fr)
+                 + (img[r1, c0] * (1 - fc) + img[r1, c1] * fc) * fr)
+
+
+def _local_width(dt: np.ndarray, p) -> float:
+    return max(2.0 * _at(dt, p) - 1.0, 1.0)
+
+
+def _direction(path: np.ndarray, reach: float) -> np.ndarray:
+    """Unit direction leaving path[0], from the point at arc length ~reach."""
+    k = min(int(np.searchsorted(_arc(path), reach)), len(path) - 1)
+    v = path[k] - path[0]
+    n = np.linalg.norm(v)
+    return v / n if n > 0 else v
+
+
+def _reattach(g: _Graph, e: int, old: int, new: int) -> None:
+    """Move the end(s) of edge e at node old to node new, bridging with a straight piece."""
+    a, b, path = g.edges[e]
+    path = path.copy()
+    if a == old:
+        path[0] = g.pos[new]
+        a = new
+        g.inc[old].remove(e)
+        g.inc[new].append(e)
+    if b == old:
+        path[-1] = g.pos[new]
+        b = new
+        g.inc[old].remove(e)
+        g.inc[new].append(e)
+    g.edges[e] = [a, b, _densify(path)]
+
+
+def _merge_close_junctions(g: _Graph, dt: np.ndarray) -> bool:
+    """Contract short links between junctions whose inscribed discs overlap (the link is
+    shorter than the sum of their distance-transform radii): one crossing, one node.
+    Shortest links first."""
+    radius: dict[int, float] = {}
+
+    def rad(n):
+        if n not in radius:
+            radius[n] = _at(dt, g.pos[n])
+        return radius[n]
+
+    heap: list[tuple[float, int]] = []
+
+    def push(e):
+        a, b, path = g.edges[e]
+        if a != b and g.degree(a) >= 3 and g.degree(b) >= 3:
+            L = _length(path)
+            if L <= rad(a) + rad(b):
+                heapq.heappush(heap, (L, e))
+
+    for e in list(g.edges):
+        push(e)
+    changed = False
+    while heap:
+        L, e = heapq.heappop(heap)
+        if e not in g.edges:
+            continue
+        a, b, path = g.edges[e]
+        if (a == b or g.degree(a) < 3 or g.degree(b) < 3 or _length(path) != L
+                or L > rad(a) + rad(b)):
+            continue                                    # stale entry
+        s = _arc(path)
+        mid = np.array([np.interp(s[-1] / 2, s, path[:, k]) for k in range(2)])
+        g.remove_edge(e)
+        n = g.add_node(mid)
+        for old in (a, b):
+            for e2 in list(dict.fromkeys(g.inc[old])):
+                _reattach(g, e2, old, n)
+            g.remove_node(old)
+        for e2 in set(g.inc[n]):
+            push(e2)
+        changed = True
+    return changed
+
+
+def _dissolve(g: _Graph) -> None:
+    """Join the two branches at every node of degree 2 that is not a loop's only node."""
+    for n in list(g.pos):
+        if n not in g.pos:
+            continue
+        inc = g.inc[n]
+        if len(inc) == 0:
+            g.remove_node(n)
+            continue
+        if len(inc) != 2 or inc[0] == inc[1]:
+            continue
+        e1, e2 = inc
+        a = g.other(e1, n)
+        b = g.other(e2, n)
+        p1 = g.path_from(e1, n)[::-1]      # a -> n
+        p2 = g.path_from(e2, n)            # n -> b
+        g.remove_edge(e1)
+        g.remove_edge(e2)
+        g.remove_node(n)
+        g.add_edge(a, b, np.vstack([p1, p2[1:]]))
+
+
+def _prune(g: _Graph, dt: np.ndarray, spur_length_px: float | None) -> None:
+    """Remove spurs (short tip branches at junctions, short loops at junctions), iteratively."""
+    def threshold(j):
+        if spur_length_px is not None:
+            return spur_length_px
+        return max(_MIN_SPUR_PX, _SPUR_FACTOR * _local_width(dt, g.pos[j]))
+
+    while True:
+        _merge_close_junctions(g, dt)
+        by_junction: dict[int, list[tuple[int, float]]] = {}
+        loops = []
+        for e, (a, b, path) in g.edges.items():
+            if a == b:
+                if g.degree(a) > 2 and _length(path) < threshold(a):
+                    loops.append(e)
+                continue
+            for tip, j in ((a, b), (b, a)):
+                if g.degree(tip) == 1 and g.degree(j) >= 3:
+                    L = _length(path)
+                    if L < threshold(j):
+                        by_junction.setdefault(j, []).append((e, L))
+                    break
+        remove = set(loops)
+        for j, cands in by_junction.items():
+            cand_ids = {e for e, _ in cands}
+            others = [e for e in set(g.inc[j]) if e not in cand_ids and e not in remove]
+            n_other = sum(2 if g.edges[e][0] == g.edges[e][1] else 1 for e in others)
+            if n_other >= 2:
+                remove |= cand_ids
+                continue
+            width = _local_width(dt, g.pos[j])
+            if n_other == 1:
+                # the junction ends a crack: keep the candidate that best continues the
+                # remaining branch if it reaches clearly beyond the junction's disc
+                ref = -_direction(g.path_from(others[0], j), width)
+                longer = [(e, L) for e, L in cands if L >= width]
+                keep = set()
+                if longer:
+                    keep = {max(longer, key=lambda t: float(
+                        np.dot(ref, _direction(g.path_from(t[0], j), width))))[0]}
+            else:
+                # every branch here is short: keep the two longest (a short crack)
+                keep = {e for e, _ in sorted(cands, key=lambda t: -t[1])[:2]}
+            remove |= cand_ids - keep
+        if not remove:
+            break
+        for e in remove:
+            a, b, _ = g.edges[e]
+            g.remove_edge(e)
+            for n in {a, b}:
+                if g.degree(n) == 0:
+                    g.remove_node(n)
+        _dissolve(g)
+    _dissolve(g)
+
+
+def _tip_point(cleaned: np.ndarray, dt: np.ndarray, path: np.ndarray):
+    """Where the centreline of a free end should stop, from a path that starts at the tip.
+
+    The skeleton's last half-width is unreliable: it may hook into a corner of a square end
+    or stop early. So the branch is fitted (a parabola in arc length, with half its bend
+    kept when extrapolating) over about three half-widths beyond P, 1.5 half-widths in from
+    the tip, and followed from P toward the tip up to the mask's edge; the tip is one
+    half-width h (the EDT at P, less half a pixel) before that edge: the end of the medial
+    axis for a square end, the centre of the cap for a round one. Where the skeleton's own
+    end (from P) leaves in the fitted direction (within 30 deg), its points are kept, cut or
+    lengthened to that arc length; where it turns away (a hook into a corner), the fitted
+    curve replaces it. Where the
+    curve leaves the image first, the tip is on the image border.
+
+    Returns
+    -------
+    (i, ext) or None
+        ``ext`` (K, 2): the new points from the tip up to (not including) ``path[i]``; None
+        when the branch is too short or no edge is found.
+    """
+    s = _arc(path)
+    L = s[-1]
+    if L < 3.0:
+        return None
+    h_max = max(float(_sample(dt, path[s <= L / 2]).max()) - 0.5, 0.5)
+    i = int(np.searchsorted(s, min(1.5 * h_max, L / 3)))
+    if i == 0:
+        return None
+    fit = (s >= s[i]) & (s <= min(s[i] + 3.0 * h_max + 2.0, L))
+    u = s[fit] - s[i]
+    if len(u) < 2 or u[-1] <= 0:
+        return None
+    deg = 2 if len(u) >= 6 and u[-1] >= 4.0 else 1
+    coef = np.polyfit(u, path[fit], deg)                 # (deg + 1, 2), highest power first
+    if deg == 2:
+        d1, d2 = coef[1], 2.0 * coef[0]
+        kappa = abs(d1[0] * d2[1] - d1[1] * d2[0]) / max(np.linalg.norm(d1), 1e-9) ** 3
+        coef = coef * np.array([[_TIP_BEND], [1.0], [1.0]])
+        if kappa > 1.0 / (2.0 * h_max):                  # noise, not a bend: go straight
+            coef = np.polyfit(u, path[fit], 1)
+    uu = -np.arange(0.0, s[i] + 4.0 * h_max + 8.0, 0.25)
+    pts = np.column_stack([np.polyval(coef[:, k], uu) for k in range(2)])
+    pts[0] = path[i]
+    arc = _arc(pts)
+    H, W = cleaned.shape
+    inside_img = ((pts[:, 0] > -0.5) & (pts[:, 0] < H - 0.5)
+                  & (pts[:, 1] > -0.5) & (pts[:, 1] < W - 0.5))
+    ri = np.clip(np.rint(pts[:, 0]).astype(int), 0, H - 1)
+    ci = np.clip(np.rint(pts[:, 1]).astype(int), 0, W - 1)
+    stop = ~inside_img | ~cleaned[ri, ci]
+    if not stop.any():
+        return None
+    k = int(np.argmax(stop))
+    if k == 0:
+        return None
+    h = max(_at(dt, path[i]) - 0.5, 0.0)
+    target = max(arc[k] - h, 0.0) if inside_img[k] else arc[k - 1]
+
+    own = path[:i + 1][::-1]                              # P -> old tip
+    chord = own[-1] - own[0]
+    ahead = -coef[-2]                                     # tangent at P, toward the tip
+    cos = float(np.dot(chord, ahead)) / max(np.linalg.norm(chord) * np.linalg.norm(ahead),
+                                           1e-12)
+    if cos < _HOOK_COS:                                   # a hook: the fitted curve replaces it
+        new = _cut(pts, target)
+    else:
+        own_len = _arc(own)[-1]
+        if own_len >= target:
+            new = _cut(own, target)
+        else:                                             # lengthen along the fitted curve
+            more = _cut(pts, target)
+            j = int(np.searchsorted(_arc(more), own_len))
+            new = np.vstack([own, more[j:] - more[min(j, len(more) - 1)] + own[-1]])
+    new = np.clip(new, [0.0, 0.0], [H - 1.0, W - 1.0])
+    return i, new[::-1][:-1] if len(new) > 1 else new
+
+
+def _fix_tips(g: _Graph, cleaned: np.ndarray, dt: np.ndarray) -> None:
+    """Replace the last half-width of every free end by the continuation of the branch
+    (see :func:`_tip_point`)."""
+    for n in list(g.pos):
+        if g.degree(n) != 1:
+            continue
+        e = g.inc[n][0]
+        path = g.path_from(e, n)
+        found = _tip_point(cleaned, dt, path)
+        if found is None:
+            continue
+        i, ext = found
+        new = _densify(np.vstack([ext, path[i:]]))
+        g.pos[n] = new[0].copy()
+        a, b, _ = g.edges[e]
+        g.edges[e] = [a, b, new if a == n else new[::-1]]
+
+
+# ---- output ----------------------------------------------------------------------------------
+
+def _smooth(path: np.ndarray, half: int, closed: bool) -> np.ndarray:
+    """Moving average over 2*half+1 points; open paths keep their end points (the window
+    shrinks symmetrically near them), closed ones wrap around."""
+    M = len(path)
+    if half <= 0 or M < 3:
+        return path.copy()
+    if closed:
+        ring = path[:-1]
+        n = len(ring)
+        h = min(half, (n - 1) // 2)
+        if h <= 0:
+            return path.copy()
+        ext = np.vstack([ring[-h:], ring, ring[:h]])
+        c = np.vstack([np.zeros((1, 2)), np.cumsum(ext, axis=0)])
+        out = (c[2 * h + 1:] - c[:-2 * h - 1]) / (2 * h + 1)
+        return np.vstack([out, out[:1]])
+    i = np.arange(M)
+    k = np.minimum(np.minimum(i, M - 1 - i), half)
+    c = np.vstack([np.zeros((1, 2)), np.cumsum(path, axis=0)])
+    return (c[i + k + 1] - c[i - k]) / (2 * k + 1)[:, None]
+
+
+def extract(mask, *, min_length_px: float = 40.0, spur_length_px: float | None = None,
+            fill_holes_px: int = 64, width_map=None, smoothing: int = 3) -> CrackGraph:
+    """The crack graph (branches between tips and junctions) of a binary crack mask.
+
+    Parameters
+    ----------
+    mask : (H, W) bool or 0/1 array
+        Crack pixels.
+    min_length_px : float
+        Components (connected cracks) whose total branch length is shorter are dropped, px.
+    spur_length_px : float or None
+        Tip branches at a junction shorter than this are spurs and removed, px. None: 1.5
+        times the local crack width at the junction (``2 * EDT - 1``), at least 10 px.
+    fill_holes_px : int
+        Holes in the mask of at most this area are filled first, px.
+    width_map : (H, W) float array or None
+        Crack width at each pixel (px); None: from the distance transform of the mask.
+    smoothing : int
+        Half window (points) of the moving average applied to the pixel paths; 0 keeps the
+        raw 8-connected pixel chain.
+
+    Returns
+    -------
+    CrackGraph
+        Frame ``"image"``: nodes (K, 2) and branch paths (M, 2) in (row, col) px, widths in
+        px, components numbered 0..C-1 by decreasing total length. Branches are listed by
+        component, longest first. Empty (no branches) when nothing long enough is found.
+
+    Raises
+    ------
+    CrackfillError
+        A mask that is not 2-D or not 0/1, a negative option, a ``width_map`` of another shape.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> m = np.zeros((60, 200), dtype=bool)
+    >>> m[25:36, 20:180] = True                        # an 11 px wide, 160 px long band
+    >>> g = extract(m)
+    >>> len(g.branches), g.degree().tolist()
+    (1, [1, 1])
+    >>> round(g.components()[0].length)                # 160 - 11 (w/2 at each square end)
+    149
+    >>> round(float(np.median(g.branches[0].width)))
+    11
+    """
+    m = _check_mask(mask)
+    min_len = _check_number("min_length_px", min_length_px)
+    spur = _check_number("spur_length_px", spur_length_px, allow_none=True)
+    holes = _check_number("fill_holes_px", fill_holes_px)
+    try:
+        half = int(smoothing)
+    except (TypeError, ValueError):
+        raise CrackfillError(f"centerline: smoothing = {smoothing!r}; give a whole number of "
+                             "points >= 0") from None
+    if half < 0 or half != smoothing:
+        raise CrackfillError(f"centerline: smoothing = {smoothing!r}; give a whole number of "
+                             "points >= 0")
+    if width_map is not None:
+        width_map = np.asarray(width_map, dtype=float)
+        if width_map.shape != m.shape:
+            raise CrackfillError(f"centerline: width_map has shape {width_map.shape}, the mask "
+                                 f"{m.shape}; give one width per mask pixel")
+        if not np.all(np.isfinite(width_map)):
+            raise CrackfillError("centerline: width_map has NaN or infinite values; give "
+                                 "finite widths in px")
+
+    cleaned = clean(m, fill_holes_px=int(round(holes)))
+    if not cleaned.any():
+        return CrackGraph(IMAGE, np.zeros((0, 2)), (), np.zeros(0, dtype=int))
+    dt = ndimage.distance_transform_edt(cleaned)
+    g = _trace(_skeleton_of(cleaned))
+    _prune(g, dt, spur)
+    _fix_tips(g, cleaned, dt)
+
+    # components: union-find over edges
+    parent = {n: n for n in g.pos}
+
+    def find(n):
+        while parent[n] != n:
+            parent[n] = parent[parent[n]]
+            n = parent[n]
+        return n
+
+    for a, b, _ in g.edges.values():
+        parent[find(a)] = find(b)
+
+    # smooth and measure
+    final = {}
+    for e, (a, b, path) in g.edges.items():
+        closed = a == b and g.degree(a) == 2
+        p = _smooth(path, half, closed)
+        if closed:
+            g.pos[a] = p[0].copy()
+        final[e] = p
+    groups: dict[int, list[int]] = {}
+    for e, (a, _, _) in g.edges.items():
+        groups.setdefault(find(a), []).append(e)
+    comps = []
+    for es in groups.values():
+        total = sum(_length(final[e]) for e in es)
+        if total >= min_len and total > 0:
+            first = min(tuple(g.pos[g.edges[e][0]]) for e in es)
+            comps.append((-total, first, es))
+    comps.sort(key=lambda t: (t[0], t[1]))
+
+    node_index: dict[int, int] = {}
+    nodes, branches, comp_ids = [], [], []
+    for cid, (_, _, es) in enumerate(comps):
+        for e in sorted(es, key=lambda e: (-_length(final[e]), e)):
+            a, b, _ = g.edges[e]
+            for n in (a, b):
+                if n not in node_index:
+                    node_index[n] = len(nodes)
+                    nodes.append(g.pos[n])
+            p = final[e]
+            p[0] = g.pos[a]
+            p[-1] = g.pos[b]
+            if width_map is not None:
+                w = _sample(width_map, p, order=0)
+            else:
+                w = np.maximum(2.0 * _sample(dt, p) - 1.0, 1.0)
+            branches.append(Branch(node_index[a], node_index[b], p, np.asarray(w, dtype=float)))
+            comp_ids.append(cid)
+    return CrackGraph(IMAGE, np.array(nodes, dtype=float).reshape(-1, 2), tuple(branches),
+                      np.array(comp_ids, dtype=int))
+
+
+def draw_graph(shape, graph: CrackGraph) -> np.ndarray:
+    """Rasterise the branch paths of an image-frame graph (8-connected lines).
+
+    Parameters
+    ----------
+    shape : (H, W)
+    graph : CrackGraph
+        Frame ``"image"``.
+
+    Returns
+    -------
+    (H, W) bool
+        True on the pixels the paths pass through (points outside the image are clipped).
+    """
+    if graph.frame != IMAGE:
+        raise CrackfillError(f"draw_graph: the graph is in the {graph.frame!r} frame; draw "
+                             "an image-frame graph (from centerline.extract)")
+    H, W = (int(v) for v in shape)
+    out = np.zeros((H, W), dtype=bool)
+    for b in graph.branches:
+        p = np.rint(b.path).astype(int)
+        for (r0, c0), (r1, c1) in zip(p[:-1], p[1:]):
+            rr, cc = _draw_line(r0, c0, r1, c1)
+            ok = (rr >= 0) & (rr < H) & (cc >= 0) & (cc < W)
+            out[rr[ok], cc[ok]] = True
+    return out
