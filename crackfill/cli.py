@@ -24,6 +24,8 @@ examples:
   crackfill station list                             the stations shipped with crackfill
   crackfill specimen y_branch --stl y_branch.stl      a crack specimen to 3D-print
   crackfill simulate --specimen s_curve --out sim/   a simulated RGB-D frame and laser profile
+  crackfill detect sim/frame_rgb.png --depth sim/frame_depth.png \\
+      --intrinsics sim/frame_intrinsics.json --pose sim/frame_pose.txt --out det/
   crackfill bench                                    speed of the simulator and kinematics
 
 Run 'crackfill COMMAND --help' for the inputs, outputs and an example of each command.
@@ -75,6 +77,7 @@ def _simulate(args: argparse.Namespace) -> int:
 
     from crackfill import geometry
     from crackfill.fileio import ensure_dir, write_atomic
+    from crackfill.pipeline import capture_pose
     from crackfill.recorded import encode_png, save_frame, save_profile
     from crackfill.report.figures import simulation_figure
     from crackfill.sim.station import SimStation
@@ -84,9 +87,7 @@ def _simulate(args: argparse.Namespace) -> int:
     out = ensure_dir(args.out)
     sim = SimStation(station, rng=np.random.default_rng(args.seed))
     start = time.perf_counter()
-    centre = station.specimen.T_base_specimen[:3, 3]
-    T_base_camera = geometry.looking_down(centre, standoff=args.standoff_mm * 1e-3)
-    T_base_flange = geometry.flange_pose_for_sensor(station.tool.T_flange_camera, T_base_camera)
+    T_base_flange = capture_pose(station, standoff=args.standoff_mm * 1e-3)
     frame = sim.capture(T_base_flange)
     paths = save_frame(frame, out, stem="frame")
     write_atomic(out / "frame_mask_truth.png",
@@ -110,6 +111,49 @@ def _simulate(args: argparse.Namespace) -> int:
                                title=f"{station.name} / {sim.specimen.name}, seed {args.seed}")
     write_atomic(out / "simulation.png", figure)
     print(f"figure    simulation.png\nwrote {out}")
+    return 0
+
+
+def _detect(args: argparse.Namespace) -> int:
+    import json
+    import time
+
+    from crackfill import geometry
+    from crackfill.fileio import ensure_dir, write_atomic
+    from crackfill.localize import project
+    from crackfill.pipeline import find_cracks
+    from crackfill.recorded import encode_png, load_frame
+    from crackfill.report.figures import detection_figure
+    from crackfill.station import load_station
+
+    station = load_station(args.station)
+    frame = load_frame(args.image, args.depth, args.intrinsics, args.pose)
+    start = time.perf_counter()
+    found = find_cracks(frame, station, backend=args.backend, model=args.model)
+    elapsed = time.perf_counter() - start
+    # Everything is computed before the first file is written: an error leaves no output.
+    T_camera_base = geometry.invert(frame.T_base_flange @ station.tool.T_flange_camera)
+    waypoints_rc = [project(geometry.apply(T_camera_base, b.path), frame.K)
+                    for b in found.graph.branches]
+    components = found.graph.components()
+    labels = [f"crack {c.id}: {c.length * 1e3:.0f} mm, {c.mean_width * 1e3:.1f} mm wide"
+              for c in components]
+    figure = detection_figure(frame.rgb, found.mask, found.graph_image, waypoints_rc, labels,
+                              title=f"{args.image} ({found.backend})")
+    result = found.graph.to_dict() | {"station": station.name, "image": str(args.image),
+                                      "backend": found.backend,
+                                      "spacing_m": station.path.waypoint_spacing}
+    out = ensure_dir(args.out)
+    write_atomic(out / "mask.png", encode_png(found.mask.astype(np.uint8) * 255, what="mask"))
+    write_atomic(out / "overlay.png", figure)
+    write_atomic(out / "waypoints.json", json.dumps(result, indent=1) + "\n")
+    print(f"found {len(components)} crack{'s' if len(components) != 1 else ''} in {elapsed:.2f} s "
+          f"({found.backend}):")
+    for c in components:
+        n = sum(len(found.graph.branches[i].path) for i in c.branches)
+        print(f"  crack {c.id}: {len(c.branches)} branch{'es' if len(c.branches) > 1 else ''}, "
+              f"{c.length * 1e3:.1f} mm long, {c.mean_width * 1e3:.1f} mm wide, {n} waypoints")
+    print(f"wrote {out / 'mask.png'}, {out / 'overlay.png'}, {out / 'waypoints.json'}")
     return 0
 
 
@@ -186,6 +230,37 @@ def build_parser() -> argparse.ArgumentParser:
     specimen.add_argument("--resolution-mm", type=float, default=0.25,
                           help="vertex spacing along the grooves in mm (default 0.25)")
     specimen.set_defaults(func=_specimen)
+
+    detect = sub.add_parser(
+        "detect",
+        help="find cracks in a recorded RGB-D frame and localise them in the base frame",
+        description="Segment the cracks of a colour image, build their centreline graph, "
+        "deproject it with the aligned depth and the flange pose at capture into the robot "
+        "base frame, and sample waypoints at the station's spacing. Writes mask.png, "
+        "overlay.png (segmentation and graph) and waypoints.json (crack components with ids, "
+        "branches, waypoints, widths and normals in m, base frame). Nothing is written when "
+        "no crack is found or an input is bad.",
+        epilog="example (files as `crackfill simulate` or a RealSense recording writes them):\n"
+        "  crackfill detect sim/frame_rgb.png --depth sim/frame_depth.png \\\n"
+        "      --intrinsics sim/frame_intrinsics.json --pose sim/frame_pose.txt --out det/\n"
+        "  crackfill detect img.jpg --depth d.npy --intrinsics k.json \\\n"
+        "      --pose \"p[0.0, -0.78, 0.73, 3.1416, 0, 0]\" --station my_cell.toml --out det/",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    detect.add_argument("image", help="colour image (PNG or JPG)")
+    detect.add_argument("--depth", required=True,
+                        help="depth aligned to colour: 16-bit PNG in mm or .npy in m")
+    detect.add_argument("--intrinsics", required=True,
+                        help="JSON with width, height, fx, fy, ppx, ppy (rs2_intrinsics)")
+    detect.add_argument("--pose", required=True,
+                        help="flange pose at capture: UR pose text p[...] or a file holding it")
+    detect.add_argument("--station", default=None,
+                        help="station file or shipped name (hand-eye, spacing; default bench)")
+    detect.add_argument("--backend", default="classical", choices=("classical", "model", "onnx"),
+                        help="segmentation backend (default classical)")
+    detect.add_argument("--model", default=None, help="ONNX model file for --backend onnx")
+    detect.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    detect.set_defaults(func=_detect)
 
     simulate = sub.add_parser(
         "simulate",

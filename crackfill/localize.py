@@ -62,7 +62,7 @@ def _windows(image: np.ndarray, rc: np.ndarray, half: int) -> np.ndarray:
     return padded[r[:, None, None] + offsets[None, :, None], c[:, None, None] + offsets[None, None, :]]
 
 
-def robust_depth(depth, rc, *, exclude=None, window_px: int = 9, max_window_px: int = 61,
+def robust_depth(depth, rc, *, exclude=None, window_px: int = 9, max_window_px: int = 161,
                  min_valid: int = 12) -> np.ndarray:
     """Median of valid depth (m) around each pixel; NaN where none is found.
 

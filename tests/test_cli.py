@@ -95,3 +95,51 @@ def test_bench_runs_the_named_benches_and_refuses_unknown_names(capsys):
     assert "inverse_us = " in out
     assert main(["bench", "--only", "warp-drive"]) == 1
     assert "unknown bench warp-drive" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def recorded_frame(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sim")
+    assert main(["simulate", "--specimen", "y_branch", "--out", str(out)]) == 0
+    return out
+
+
+def detect_args(folder, out, **replace):
+    files = {"image": folder / "frame_rgb.png", "depth": folder / "frame_depth.png",
+             "intrinsics": folder / "frame_intrinsics.json", "pose": folder / "frame_pose.txt"}
+    files.update(replace)
+    return [str(files["image"]), "--depth", str(files["depth"]), "--intrinsics",
+            str(files["intrinsics"]), "--pose", str(files["pose"]), "--out", str(out)]
+
+
+def test_detect_on_recorded_files_writes_mask_overlay_and_waypoints(recorded_frame, tmp_path,
+                                                                    capsys):
+    import json
+
+    out = tmp_path / "det"
+    assert main(["detect", *detect_args(recorded_frame, out)]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["mask.png", "overlay.png", "waypoints.json"]
+    data = json.loads((out / "waypoints.json").read_text())
+    assert data["frame"] == "base" and data["station"] == "ur10e_bench"
+    assert len(data["components"]) == 1 and len(data["branches"]) == 3
+    assert "crack 0: 3 branches" in capsys.readouterr().out
+
+
+def test_detect_errors_leave_no_output(recorded_frame, tmp_path, capsys):
+    import cv2
+    import numpy as np
+
+    blank = tmp_path / "blank.png"
+    cv2.imwrite(str(blank), np.full((1080, 1920, 3), 180, np.uint8))
+    no_depth = tmp_path / "no_depth.png"
+    cv2.imwrite(str(no_depth), np.zeros((1080, 1920), np.uint16))
+    cases = [
+        ({"image": blank}, "no crack found: the highest crack probability in the image is"),
+        ({"depth": no_depth}, "the depth image has no valid pixel"),
+        ({"image": tmp_path / "missing.png"}, "cannot read the colour image"),
+    ]
+    for replace, message in cases:
+        out = tmp_path / "out"
+        assert main(["detect", *detect_args(recorded_frame, out, **replace)]) == 1
+        assert message in capsys.readouterr().err
+        assert not out.exists(), f"{message}: output written"

@@ -10,7 +10,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["simulation_figure"]
+__all__ = ["simulation_figure", "detection_figure"]
 
 
 def _png(fig) -> bytes:
@@ -41,5 +41,43 @@ def simulation_figure(rgb: np.ndarray, depth: np.ndarray, profile_x: np.ndarray,
     axes[2].set_ylabel("range z, mm (up = nearer)")
     axes[2].set_title(f"laser profile across the crack ({np.isfinite(profile_z).sum()} points)")
     axes[2].grid(alpha=0.3)
+    fig.suptitle(title)
+    return _png(fig)
+
+
+def detection_figure(rgb: np.ndarray, mask: np.ndarray, graph_image, waypoints_rc: list,
+                     labels: list[str], *, title: str) -> bytes:
+    """Segmentation overlay and the centreline graph with its waypoints (paper Fig. 4-5).
+
+    ``waypoints_rc`` holds one (N, 2) array of (row, col) per branch, ``labels`` one text per
+    component.
+    """
+    fig, axes = plt.subplots(1, 2, figsize=(16, 4.8), layout="constrained")
+    overlay = rgb.astype(float) / 255.0
+    tint = np.array([1.0, 0.15, 0.1])
+    overlay[mask] = 0.45 * overlay[mask] + 0.55 * tint
+    axes[0].imshow(overlay)
+    axes[0].set_title(f"segmentation ({int(mask.sum())} crack pixels)")
+    axes[1].imshow(rgb, alpha=0.55)
+    colours = plt.get_cmap("tab10")
+    for branch, cid, rc in zip(graph_image.branches, graph_image.component, waypoints_rc):
+        colour = colours(int(cid) % 10)
+        axes[1].plot(branch.path[:, 1], branch.path[:, 0], "-", color=colour, linewidth=1.2)
+        axes[1].plot(rc[:, 1], rc[:, 0], "o", color=colour, markersize=2.5)
+    nodes = graph_image.nodes
+    if len(nodes):
+        axes[1].plot(nodes[:, 1], nodes[:, 0], "s", color="black", markersize=4,
+                     markerfacecolor="none")
+    for cid, text in enumerate(labels):
+        idx = np.flatnonzero(graph_image.component == cid)
+        if len(idx):
+            start = graph_image.branches[idx[0]].path[0]
+            axes[1].annotate(text, (start[1], start[0]), xytext=(4, -8),
+                             textcoords="offset points", color=colours(cid % 10), fontsize=9,
+                             weight="bold")
+    axes[1].set_title("centreline graph, nodes (squares) and waypoints")
+    for ax in axes:
+        ax.set_xticks([])
+        ax.set_yticks([])
     fig.suptitle(title)
     return _png(fig)

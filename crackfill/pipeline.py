@@ -1,0 +1,91 @@
+"""The stages chained for one job; the command line and the RoboDK add-in call these.
+
+Each function here is glue: it passes one stage's output to the next and turns "nothing
+found" into a clear error. The stages themselves live in their own modules.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from crackfill import geometry
+from crackfill.crackgraph import CrackGraph
+from crackfill.errors import CrackfillError
+from crackfill.sensors import RGBDFrame
+from crackfill.station import Station
+
+__all__ = ["Detection", "find_cracks", "capture_pose", "scan_and_refine"]
+
+
+@dataclass(frozen=True, eq=False)
+class Detection:
+    """What the camera stage found in one frame."""
+
+    frame: RGBDFrame
+    prob: np.ndarray            # (H, W) float32 crack probability
+    mask: np.ndarray            # (H, W) bool
+    threshold: float
+    backend: str
+    graph_image: CrackGraph     # pixels
+    graph: CrackGraph           # base frame, sampled at the station's spacing
+
+
+def capture_pose(station: Station, *, standoff: float = 0.45) -> np.ndarray:
+    """Flange pose that puts the camera straight above the station's specimen, looking down."""
+    target = station.specimen.T_base_specimen[:3, 3]
+    T_base_camera = geometry.looking_down(target, standoff=standoff)
+    return geometry.flange_pose_for_sensor(station.tool.T_flange_camera, T_base_camera)
+
+
+def find_cracks(frame: RGBDFrame, station: Station, *, backend: str = "classical",
+                model: str | None = None, min_length: float = 0.02) -> Detection:
+    """Segment, skeletonise and localise the cracks of one RGB-D frame.
+
+    ``min_length`` (m) drops components shorter than that on the surface.
+
+    Raises
+    ------
+    CrackfillError
+        No crack found (with the highest probability seen), image and depth sizes that
+        differ, a depth image without measurements.
+    """
+    from crackfill import centerline, detect, localize
+
+    h, w = frame.rgb.shape[:2]
+    if frame.depth.shape != (h, w):
+        raise CrackfillError(f"the depth image is {frame.depth.shape[1]}x{frame.depth.shape[0]} "
+                             f"but the colour image is {w}x{h}: align depth to colour")
+    valid = np.isfinite(frame.depth) & (frame.depth > 0)
+    if not valid.any():
+        raise CrackfillError("the depth image has no valid pixel (all 0): check that the depth "
+                             "stream was recorded and aligned to colour")
+    seg = detect.segment(frame.rgb, backend=backend, model=model)
+    z = float(np.median(frame.depth[valid]))
+    min_length_px = min_length * frame.K[0, 0] / z
+    graph_image = centerline.extract(seg.mask, min_length_px=min_length_px)
+    if not graph_image.branches:
+        raise CrackfillError(
+            f"no crack found: the highest crack probability in the image is "
+            f"{float(seg.prob.max()):.2f} (threshold {seg.threshold:.2f}, backend {seg.backend}); "
+            "check the image, the lighting, or try another backend")
+    graph = localize.localize(graph_image, frame, station.tool.T_flange_camera,
+                              spacing=station.path.waypoint_spacing, mask=seg.mask)
+    return Detection(frame, seg.prob, seg.mask, seg.threshold, seg.backend, graph_image, graph)
+
+
+def scan_and_refine(route, sensors, station: Station):
+    """Scan every waypoint of a route with the laser and refine it.
+
+    ``sensors`` is anything with ``profile(T_base_flange)`` (:class:`crackfill.sensors.Sensors`).
+    Returns the refined strokes (:class:`crackfill.refine.RefinedStroke`).
+    """
+    from crackfill.refine import refine, scan_poses
+
+    profiles, seed = [], None
+    for k, stroke in enumerate(route.strokes):
+        poses, joints = scan_poses(stroke, station, stroke_index=k, seed=seed)
+        seed = joints[-1]
+        profiles.append([sensors.profile(T) for T in poses])
+    return refine(route, profiles, station)
