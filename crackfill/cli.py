@@ -190,7 +190,6 @@ def _add_station_commands(sub) -> None:
         epilog="example:\n  crackfill station check stations/ur10e_bench.toml\n"
         "  crackfill station check ur10e_bench        (a shipped station, by name)\n"
         "  crackfill station check --specimen s_curve (the default station, another specimen)",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     check.add_argument(
         "station", nargs="?", default=None,
@@ -203,14 +202,21 @@ def _add_station_commands(sub) -> None:
     listing.set_defaults(func=_station_list)
 
 
+class _Parser(argparse.ArgumentParser):
+    """Keeps the line breaks of descriptions and example epilogs (for every sub-command)."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", argparse.RawDescriptionHelpFormatter)
+        super().__init__(*args, **kwargs)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="crackfill",
         description="Robotic crack repair: find a crack with an RGB-D camera, measure it with a "
         "laser line scanner, plan a fill with a speed at every point and write a checked "
         "URScript program for a UR10e.",
         epilog=_EPILOG,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--version", action="version", version=f"crackfill {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
@@ -223,7 +229,6 @@ def build_parser() -> argparse.ArgumentParser:
         "its cracks, and with --stl write a watertight binary STL in mm for a 3D printer.",
         epilog="examples:\n  crackfill specimen stations/specimens/y_branch.toml --stl y_branch.stl\n"
         "  crackfill specimen s_curve        (a shipped specimen, by name)",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     specimen.add_argument("spec", help="specimen file (.toml) or the name of a shipped specimen")
     specimen.add_argument("--stl", metavar="OUT.stl", help="write the mesh to this file")
@@ -245,7 +250,6 @@ def build_parser() -> argparse.ArgumentParser:
         "      --intrinsics sim/frame_intrinsics.json --pose sim/frame_pose.txt --out det/\n"
         "  crackfill detect img.jpg --depth d.npy --intrinsics k.json \\\n"
         "      --pose \"p[0.0, -0.78, 0.73, 3.1416, 0, 0]\" --station my_cell.toml --out det/",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     detect.add_argument("image", help="colour image (PNG or JPG)")
     detect.add_argument("--depth", required=True,
@@ -272,7 +276,6 @@ def build_parser() -> argparse.ArgumentParser:
         "and a figure (simulation.png).",
         epilog="examples:\n  crackfill simulate --out sim/\n"
         "  crackfill simulate stations/ur10e_bench.toml --specimen s_curve --seed 3 --out sim/",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     simulate.add_argument("station", nargs="?", default=None,
                           help="station file or shipped name (default: the default station)")
@@ -289,7 +292,6 @@ def build_parser() -> argparse.ArgumentParser:
         description="Time each part on this machine and print the figures (simulated camera "
         "frame, laser profile, deposition, kinematics, specimen mesh).",
         epilog="examples:\n  crackfill bench\n  crackfill bench --only camera laser --quick",
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     bench.add_argument("--only", nargs="+", metavar="NAME", help="run only these benches")
     bench.add_argument("--quick", action="store_true", help="fewer repeats")

@@ -62,6 +62,18 @@ def _windows(image: np.ndarray, rc: np.ndarray, half: int) -> np.ndarray:
     return padded[r[:, None, None] + offsets[None, :, None], c[:, None, None] + offsets[None, None, :]]
 
 
+def _usable(depth, rc, exclude):
+    """Depth with NaN where it is missing or excluded, and pixels clipped into the image."""
+    depth = np.asarray(depth, dtype=np.float64)
+    valid = np.isfinite(depth) & (depth > 0)
+    if exclude is not None:
+        valid &= ~np.asarray(exclude, dtype=bool)
+    rc = np.atleast_2d(np.asarray(rc, dtype=float))
+    h, w = depth.shape
+    rc = np.column_stack([np.clip(rc[:, 0], 0, h - 1), np.clip(rc[:, 1], 0, w - 1)])
+    return np.where(valid, depth, np.nan), rc
+
+
 def robust_depth(depth, rc, *, exclude=None, window_px: int = 9, max_window_px: int = 161,
                  min_valid: int = 12) -> np.ndarray:
     """Median of valid depth (m) around each pixel; NaN where none is found.
@@ -77,14 +89,7 @@ def robust_depth(depth, rc, *, exclude=None, window_px: int = 9, max_window_px: 
     window_px, max_window_px : int
         First and largest window side; the window doubles until ``min_valid`` pixels count.
     """
-    depth = np.asarray(depth, dtype=np.float64)
-    valid = np.isfinite(depth) & (depth > 0)
-    if exclude is not None:
-        valid &= ~np.asarray(exclude, dtype=bool)
-    usable = np.where(valid, depth, np.nan)
-    rc = np.atleast_2d(np.asarray(rc, dtype=float))
-    h, w = depth.shape
-    rc = np.column_stack([np.clip(rc[:, 0], 0, h - 1), np.clip(rc[:, 1], 0, w - 1)])
+    usable, rc = _usable(depth, rc, exclude)
     z = np.full(len(rc), np.nan)
     todo = np.arange(len(rc))
     side = window_px
@@ -106,14 +111,7 @@ def surface_normals(depth, rc, K, *, exclude=None, window_px: int = 31) -> np.nd
     points towards the camera. Where too few pixels are valid the optical axis is returned
     reversed, ``(0, 0, -1)``.
     """
-    depth = np.asarray(depth, dtype=np.float64)
-    valid = np.isfinite(depth) & (depth > 0)
-    if exclude is not None:
-        valid &= ~np.asarray(exclude, dtype=bool)
-    usable = np.where(valid, depth, np.nan)
-    rc = np.atleast_2d(np.asarray(rc, dtype=float))
-    h, w = depth.shape
-    rc = np.column_stack([np.clip(rc[:, 0], 0, h - 1), np.clip(rc[:, 1], 0, w - 1)])
+    usable, rc = _usable(depth, rc, exclude)
     half = window_px // 2
     patches = _windows(usable, rc, half)
     offsets = np.arange(-half, half + 1, dtype=float)
