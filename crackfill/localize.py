@@ -104,35 +104,51 @@ def robust_depth(depth, rc, *, exclude=None, window_px: int = 9, max_window_px: 
     return z
 
 
-def surface_normals(depth, rc, K, *, exclude=None, window_px: int = 31) -> np.ndarray:
+def surface_normals(depth, rc, K, *, exclude=None, window_px: int = 31,
+                    max_window_px: int = 255) -> np.ndarray:
     """Unit normals (N, 3) in the camera frame of the surface around each pixel.
 
     A plane is fitted (least squares) to the deprojected valid pixels of a window; the normal
-    points towards the camera. Where too few pixels are valid the optical axis is returned
-    reversed, ``(0, 0, -1)``.
+    points towards the camera. A fit is trusted only when the pixels spread in two directions
+    (not a thin strip beside the crack) and the normal faces the camera within 60 deg; otherwise
+    the window doubles, up to ``max_window_px``. Where no window gives a trusted fit the
+    optical axis is returned reversed, ``(0, 0, -1)``.
     """
     usable, rc = _usable(depth, rc, exclude)
-    half = window_px // 2
-    patches = _windows(usable, rc, half)
-    offsets = np.arange(-half, half + 1, dtype=float)
-    rows = np.round(rc[:, 0])[:, None, None] + offsets[None, :, None]
-    cols = np.round(rc[:, 1])[:, None, None] + offsets[None, None, :]
-    rows, cols = np.broadcast_arrays(rows, cols)
-    Z = patches
-    X = (cols - K[0, 2]) * Z / K[0, 0]
-    Y = (rows - K[1, 2]) * Z / K[1, 1]
     normals = np.tile([0.0, 0.0, -1.0], (len(rc), 1))
-    for i in range(len(rc)):
-        good = np.isfinite(Z[i])
-        if good.sum() < 8:
-            continue
-        pts = np.column_stack([X[i][good], Y[i][good], Z[i][good]])
-        centred = pts - pts.mean(axis=0)
-        _, _, vt = np.linalg.svd(centred, full_matrices=False)
-        n = vt[-1]
-        if n @ pts.mean(axis=0) > 0:  # towards the camera (the camera is at the origin)
-            n = -n
-        normals[i] = n / np.linalg.norm(n)
+    todo = np.arange(len(rc))
+    side = window_px
+    while len(todo) and side <= max_window_px:
+        half = side // 2
+        step = max(1, side // 31)  # subsample large windows: the plane needs few points
+        offsets = np.arange(-half, half + 1, step, dtype=float)
+        rows = np.round(rc[todo, 0])[:, None, None] + offsets[None, :, None]
+        cols = np.round(rc[todo, 1])[:, None, None] + offsets[None, None, :]
+        rows, cols = np.broadcast_arrays(rows, cols)
+        h, w = usable.shape
+        inside = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
+        Z = np.where(inside, usable[np.clip(rows, 0, h - 1).astype(int),
+                                    np.clip(cols, 0, w - 1).astype(int)], np.nan)
+        X = (cols - K[0, 2]) * Z / K[0, 0]
+        Y = (rows - K[1, 2]) * Z / K[1, 1]
+        failed = []
+        for j, i in enumerate(todo):
+            good = np.isfinite(Z[j])
+            if good.sum() < 8:
+                failed.append(i)
+                continue
+            pts = np.column_stack([X[j][good], Y[j][good], Z[j][good]])
+            centred = pts - pts.mean(axis=0)
+            _, sv, vt = np.linalg.svd(centred, full_matrices=False)
+            n = vt[-1]
+            if n @ pts.mean(axis=0) > 0:  # towards the camera (the camera is at the origin)
+                n = -n
+            if sv[1] < 0.3 * sv[0] or -n[2] < np.cos(np.radians(60.0)):
+                failed.append(i)
+                continue
+            normals[i] = n / np.linalg.norm(n)
+        todo = np.array(failed, dtype=int)
+        side = side * 2 + 1
     return normals
 
 

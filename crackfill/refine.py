@@ -1,0 +1,235 @@
+"""Laser refinement (paper section 3.3, Eq. 8-10 in any direction).
+
+For every waypoint of a route, a scan pose puts the laser line across the crack: the laser
+frame's z along the surface normal into the surface, its x across the local tangent, its
+origin at the middle of the measuring range above the waypoint. The profile's feature centre
+(on the fitted surface line) is carried back into the base frame,
+
+    P_base = T_base_flange @ T_flange_laser @ (centre_x, 0, centre_z)
+
+which corrects the RGB-D waypoint across the crack and in height (the paper corrects x for
+horizontal and y for vertical cracks; this is the same for any direction). The open
+cross-section area of the profile is the area the fill must supply at that point.
+
+A profile that fails (no feature, occluded, out of range) is first analysed again on the
+middle of the line only (a neighbouring groove or the block edge may spoil the whole line).
+Flat profiles at the ends of a stroke mean the crack ends sooner than the RGB-D tip: those
+points are dropped. A failed point inside a stroke is flagged; its area is taken from its
+neighbours on the same stroke only when they agree, otherwise refinement stops with a
+message naming the point.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from crackfill import geometry, kinematics
+from crackfill.errors import CrackfillError
+from crackfill.profile import ProfileMeasurement, analyze
+from crackfill.route import Route, Stroke
+from crackfill.sensors import LaserProfile
+from crackfill.station import Station
+
+__all__ = ["RefinedStroke", "scan_poses", "refine", "tangents", "AGREE"]
+
+#: Neighbouring areas "agree" when they differ by at most this fraction of their mean.
+AGREE = 0.25
+
+
+@dataclass(frozen=True, eq=False)
+class RefinedStroke:
+    """A stroke after laser refinement.
+
+    Attributes
+    ----------
+    points : (N, 3) m
+        Laser-corrected waypoints (surface point above the crack centre), base frame.
+    rgbd_points : (N, 3) m
+        The RGB-D-only waypoints they came from.
+    normals : (N, 3)
+        Unit surface normals, base frame (from the RGB-D stage).
+    area : (N,) m^2
+        Open cross-section area to fill at each point.
+    width, depth : (N,) m
+        Measured crack width and depth (NaN where the profile failed).
+    measured : (N,) bool
+        False where the profile failed and the area came from the neighbours.
+    reasons : tuple of str
+        Why each failed profile failed ("" where measured).
+    component : int
+    """
+
+    points: np.ndarray
+    rgbd_points: np.ndarray
+    normals: np.ndarray
+    area: np.ndarray
+    width: np.ndarray
+    depth: np.ndarray
+    measured: np.ndarray
+    reasons: tuple[str, ...]
+    component: int
+
+    def to_dict(self) -> dict:
+        return {
+            "component": self.component,
+            "points_m": self.points.tolist(), "rgbd_points_m": self.rgbd_points.tolist(),
+            "normals": self.normals.tolist(), "area_m2": self.area.tolist(),
+            "width_m": np.where(np.isfinite(self.width), self.width, None).tolist(),
+            "depth_m": np.where(np.isfinite(self.depth), self.depth, None).tolist(),
+            "measured": self.measured.tolist(), "reasons": list(self.reasons),
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "RefinedStroke":
+        def arr(key):
+            return np.array([np.nan if v is None else v for v in data[key]], dtype=float)
+
+        return cls(np.asarray(data["points_m"], float), np.asarray(data["rgbd_points_m"], float),
+                   np.asarray(data["normals"], float), arr("area_m2"), arr("width_m"),
+                   arr("depth_m"), np.asarray(data["measured"], bool), tuple(data["reasons"]),
+                   int(data["component"]))
+
+
+def tangents(points: np.ndarray) -> np.ndarray:
+    """Unit tangents (N, 3) of a polyline by central differences (one-sided at the ends)."""
+    points = np.asarray(points, dtype=float)
+    if len(points) < 2:
+        return np.tile([1.0, 0.0, 0.0], (len(points), 1))
+    t = np.gradient(points, axis=0)
+    norm = np.linalg.norm(t, axis=1, keepdims=True)
+    return t / np.where(norm > 0, norm, 1.0)
+
+
+def _laser_pose(P, n, t, standoff, flip: bool) -> np.ndarray:
+    z = -n / np.linalg.norm(n)
+    x = np.cross(n, t)
+    if np.linalg.norm(x) < 1e-9:  # tangent along the normal: any horizontal direction
+        x = np.cross(z, [1.0, 0.0, 0.0])
+    x /= np.linalg.norm(x)
+    if flip:
+        x = -x
+    y = np.cross(z, x)
+    return geometry.make_transform(np.column_stack([x, y, z]), P - z * standoff)
+
+
+def scan_poses(stroke: Stroke, station: Station, *, stroke_index: int = 0,
+               seed=None) -> tuple[np.ndarray, np.ndarray]:
+    """Flange poses (N, 4, 4) that scan each waypoint across the crack, and the joint
+    configurations (N, 6) that reach them (each seeded from the previous one).
+
+    The laser looks along the surface normal from mid-range; if a pose is out of reach or
+    beyond the joint limits, the line is turned by 180 deg (same line, opposite direction).
+
+    Raises
+    ------
+    CrackfillError
+        Naming the stroke and point when neither pose is reachable.
+    """
+    robot = station.robot
+    q_seed = np.asarray(robot.home if seed is None else seed, dtype=float)
+    T_laser_flange = geometry.invert(station.tool.T_flange_laser)
+    poses, joints = [], []
+    for i, (P, n, t) in enumerate(zip(stroke.points, stroke.normals, tangents(stroke.points))):
+        error = None
+        for flip in (False, True):
+            T_base_flange = _laser_pose(P, n, t, station.laser.standoff, flip) @ T_laser_flange
+            try:
+                q = kinematics.solve(T_base_flange, seed=q_seed, dh=robot.dh, limits=robot.limits,
+                                     label=f"scan pose of stroke {stroke_index} point {i}")
+                break
+            except CrackfillError as exc:
+                error = exc
+        else:
+            raise error
+        poses.append(T_base_flange)
+        joints.append(q)
+        q_seed = q
+    return np.array(poses), np.array(joints)
+
+
+#: Half width (m) of the part of the line analysed again when the whole line fails: the
+#: RGB-D error across the crack (~15 mm) plus the widest crack, so a neighbouring groove or the
+#: block's edge farther out cannot spoil the measurement.
+WINDOW = 0.03
+
+
+def _measure(profile: LaserProfile, station: Station) -> tuple[ProfileMeasurement, np.ndarray]:
+    m = analyze(profile.x, profile.z, expect_x=0.0)  # the line is aimed at the waypoint
+    if not m.ok:
+        near = np.abs(profile.x) <= WINDOW
+        retry = analyze(np.where(near, profile.x, np.nan), np.where(near, profile.z, np.nan),
+                        expect_x=0.0, min_valid=int(near.sum() // 5))
+        if retry.ok:
+            m = retry
+    if not m.ok:
+        return m, np.full(3, np.nan)
+    P_laser = np.array([m.centre_x, 0.0, m.centre_z])
+    T_base_laser = profile.T_base_flange @ station.tool.T_flange_laser
+    return m, geometry.apply(T_base_laser, P_laser)
+
+
+def refine(route: Route, profiles: list[list[LaserProfile]], station: Station) -> list[RefinedStroke]:
+    """Laser-corrected waypoints and areas for every stroke of a route.
+
+    ``profiles[k][i]`` is the profile taken at the scan pose of point ``i`` of stroke ``k``.
+
+    Raises
+    ------
+    CrackfillError
+        When a stroke has no usable profile, or a failed point's neighbours disagree on the
+        area (the message names the stroke, the point and the reason of the failure).
+    """
+    if len(profiles) != len(route.strokes):
+        raise CrackfillError(f"{len(profiles)} profile lists for {len(route.strokes)} strokes")
+    refined = []
+    for k, (stroke, scans) in enumerate(zip(route.strokes, profiles)):
+        if len(scans) != len(stroke.points):
+            raise CrackfillError(f"stroke {k}: {len(scans)} profiles for {len(stroke.points)} "
+                                 "waypoints: scan every waypoint once")
+        results = [_measure(p, station) for p in scans]
+        ok = np.array([m.ok for m, _ in results])
+        # The RGB-D tips can lie past the true crack ends: flat profiles there are not a crack.
+        keep = np.ones(len(ok), bool)
+        for order in (range(len(ok)), range(len(ok) - 1, -1, -1)):
+            for i in order:
+                if ok[i] or not results[i][0].reason.startswith("flat profile"):
+                    break
+                keep[i] = False
+        if not keep.any():
+            raise CrackfillError(f"stroke {k}: every profile is flat: the laser found no crack "
+                                 "along this stroke (check the scan poses and the laser)")
+        results = [r for r, kept in zip(results, keep) if kept]
+        ok = ok[keep]
+        stroke = Stroke(stroke.points[keep], stroke.normals[keep], stroke.widths[keep],
+                        stroke.component, stroke.branches)
+        if not ok.any():
+            raise CrackfillError(f"stroke {k}: no profile found the crack (first reason: "
+                                 f"{results[0][0].reason}); check the scan poses and the laser")
+        points = np.array([P for _, P in results])
+        area = np.array([m.area_below for m, _ in results])
+        width = np.array([m.width for m, _ in results])
+        depth = np.array([m.depth for m, _ in results])
+        reasons = tuple("" if m.ok else m.reason for m, _ in results)
+        idx = np.arange(len(ok))
+        # failed points: the RGB-D point moved by the neighbours' mean correction
+        correction = points[ok] - stroke.points[ok]
+        for axis in range(3):
+            fill = np.interp(idx[~ok], idx[ok], correction[:, axis])
+            points[~ok, axis] = stroke.points[~ok, axis] + fill
+        for i in idx[~ok]:
+            before = idx[ok & (idx < i)]
+            after = idx[ok & (idx > i)]
+            neighbours = [area[j[-1]] for j in (before,) if len(j)] + \
+                         [area[j[0]] for j in (after,) if len(j)]
+            mean = float(np.mean(neighbours))
+            if len(neighbours) == 2 and abs(neighbours[0] - neighbours[1]) > AGREE * mean:
+                raise CrackfillError(
+                    f"stroke {k} point {i}: the laser profile failed ({reasons[i]}) and its "
+                    f"neighbours disagree on the area ({neighbours[0] * 1e6:.1f} and "
+                    f"{neighbours[1] * 1e6:.1f} mm^2): rescan this point")
+            area[i] = mean
+        refined.append(RefinedStroke(points, stroke.points.copy(), stroke.normals.copy(), area,
+                                     width, depth, ok, reasons, stroke.component))
+    return refined

@@ -1,0 +1,77 @@
+import numpy as np
+import pytest
+
+from crackfill import geometry
+from crackfill.errors import CrackfillError
+from crackfill.refine import refine, scan_poses
+from crackfill.route import Route, Stroke
+from crackfill.sensors import LaserProfile
+from crackfill.station import load_station
+
+STATION = load_station()
+CENTRE = STATION.specimen.T_base_specimen[:3, 3]
+
+
+def straight_stroke(n=9, direction=(1.0, 0.0, 0.0)):
+    d = np.asarray(direction) / np.linalg.norm(direction)
+    P = CENTRE + np.outer(np.linspace(-0.02, 0.02, n), d)
+    return Stroke(P, np.tile([0.0, 0.0, 1.0], (n, 1)), np.full(n, 0.01), 0, (0,))
+
+
+def test_scan_poses_cross_the_crack_along_the_normal_at_mid_range():
+    stroke = straight_stroke(direction=(1.0, 1.0, 0.0))
+    poses, joints = scan_poses(stroke, STATION)
+    assert poses.shape == (9, 4, 4) and joints.shape == (9, 6)
+    for T_base_flange, P in zip(poses, stroke.points):
+        T_base_laser = T_base_flange @ STATION.tool.T_flange_laser
+        np.testing.assert_allclose(T_base_laser[:3, 2], [0, 0, -1], atol=1e-12)
+        assert abs(T_base_laser[:3, 0] @ [1, 1, 0]) < 1e-12      # line across the crack
+        np.testing.assert_allclose(geometry.apply(geometry.invert(T_base_laser), P),
+                                   [0, 0, STATION.laser.standoff], atol=1e-12)
+
+
+def groove_profile(T_base_flange, offset=0.0, area_depth=0.006, flat=False):
+    """A V groove 12 mm wide at laser x = offset under a laser at mid-range."""
+    x = np.linspace(-0.05, 0.05, 1024)
+    z = np.full_like(x, STATION.laser.standoff)
+    if not flat:
+        z += area_depth * np.clip(1 - np.abs(x - offset) / 0.006, 0, None)
+    return LaserProfile(x=x, z=z, T_base_flange=T_base_flange)
+
+
+def test_refine_moves_waypoints_onto_the_measured_centre():
+    stroke = straight_stroke()
+    poses, _ = scan_poses(stroke, STATION)
+    profiles = [groove_profile(T, offset=0.002) for T in poses]
+    (refined,) = refine(Route((stroke,), "graph"), [profiles], STATION)
+    shift = refined.points - stroke.points
+    laser_x = (poses[0] @ STATION.tool.T_flange_laser)[:3, 0]
+    np.testing.assert_allclose(shift, np.tile(0.002 * laser_x, (9, 1)), atol=2e-5)
+    np.testing.assert_allclose(refined.area, 0.006 * 0.012 / 2, rtol=0.02)
+    assert refined.measured.all()
+
+
+def test_a_failed_point_takes_agreeing_neighbours_and_stops_when_they_disagree():
+    stroke = straight_stroke()
+    poses, _ = scan_poses(stroke, STATION)
+    profiles = [groove_profile(T) for T in poses]
+    profiles[4] = LaserProfile(profiles[4].x, np.full(1024, np.nan), poses[4])
+    (refined,) = refine(Route((stroke,), "graph"), [profiles], STATION)
+    assert not refined.measured[4] and refined.reasons[4].startswith("no valid points")
+    assert refined.area[4] == pytest.approx(refined.area[3])
+    profiles[5] = groove_profile(poses[5], area_depth=0.012)
+    with pytest.raises(CrackfillError, match=r"stroke 0 point 4: the laser profile failed .*"
+                                             r"neighbours disagree"):
+        refine(Route((stroke,), "graph"), [profiles], STATION)
+
+
+def test_flat_profiles_past_the_crack_ends_are_dropped():
+    stroke = straight_stroke()
+    poses, _ = scan_poses(stroke, STATION)
+    profiles = [groove_profile(T, flat=i in (0, 8)) for i, T in enumerate(poses)]
+    (refined,) = refine(Route((stroke,), "graph"), [profiles], STATION)
+    assert len(refined.points) == 7
+    np.testing.assert_allclose(refined.rgbd_points, stroke.points[1:8])
+    flat = [groove_profile(T, flat=True) for T in poses]
+    with pytest.raises(CrackfillError, match="every profile is flat"):
+        refine(Route((stroke,), "graph"), [flat], STATION)
