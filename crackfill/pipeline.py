@@ -75,17 +75,46 @@ def find_cracks(frame: RGBDFrame, station: Station, *, backend: str = "classical
     return Detection(frame, seg.prob, seg.mask, seg.threshold, seg.backend, graph_image, graph)
 
 
-def scan_and_refine(route, sensors, station: Station):
+def scan_and_refine(route, sensors, station: Station, *, passes: int = 2):
     """Scan every waypoint of a route with the laser and refine it.
 
     ``sensors`` is anything with ``profile(T_base_flange)`` (:class:`crackfill.sensors.Sensors`).
-    Returns the refined strokes (:class:`crackfill.refine.RefinedStroke`).
+    The first pass aims the line with the RGB-D waypoints, which can be ~15 mm off; on a
+    curved crack such a line crosses it at an angle, or misses a junction. Each further pass
+    aims again at the refined points and their tangents (the default 2 passes double the scan
+    time, a few seconds on a real scanner, and make curved and branching cracks measurable).
+    Returns the refined strokes of the last pass (:class:`crackfill.refine.RefinedStroke`),
+    whose ``rgbd_points`` are still the RGB-D waypoints.
     """
-    from crackfill.refine import refine, scan_poses
+    import dataclasses
 
-    profiles, seed = [], None
-    for k, stroke in enumerate(route.strokes):
-        poses, joints = scan_poses(stroke, station, stroke_index=k, seed=seed)
-        seed = joints[-1]
-        profiles.append([sensors.profile(T) for T in poses])
-    return refine(route, profiles, station)
+    from crackfill.refine import refine, scan_poses
+    from crackfill.route import Route, Stroke
+
+    if passes < 1:
+        raise CrackfillError(f"passes = {passes}: at least one laser pass is needed")
+    current, rgbd = route, None
+    for n in range(passes):
+        profiles, seed = [], None
+        for k, stroke in enumerate(current.strokes):
+            poses, joints = scan_poses(stroke, station, stroke_index=k, seed=seed)
+            seed = joints[-1]
+            profiles.append([sensors.profile(T) for T in poses])
+        refined = refine(current, profiles, station, strict=n == passes - 1)
+        if rgbd is not None:  # keep the RGB-D origin of each point for the comparison
+            refined = [dataclasses.replace(r, rgbd_points=_nearest_rows(r.points, original))
+                       for r, original in zip(refined, rgbd)]
+        else:
+            rgbd = [(r.points, r.rgbd_points) for r in refined]
+        current = Route(tuple(Stroke(r.points, r.normals, np.where(np.isfinite(r.width), r.width,
+                                                                  np.nanmedian(r.width)),
+                                     r.component, s.branches)
+                              for r, s in zip(refined, current.strokes)), current.method)
+    return refined
+
+
+def _nearest_rows(points, original):
+    """The RGB-D point of each refined point: that of the nearest first-pass refined point."""
+    first_refined, first_rgbd = original
+    idx = np.argmin(np.linalg.norm(points[:, None] - first_refined[None], axis=2), axis=1)
+    return first_rgbd[idx]

@@ -153,14 +153,21 @@ def scan_poses(stroke: Stroke, station: Station, *, stroke_index: int = 0,
 #: RGB-D error across the crack (~15 mm) plus the widest crack, so a neighbouring groove or the
 #: block's edge farther out cannot spoil the measurement.
 WINDOW = 0.03
+#: Longest run without returns (m) bridged inside a feature when the default (4 mm) is not
+#: enough: the wall shadows of wide grooves near junctions.
+MAX_GAP = 0.006
 
 
 def _measure(profile: LaserProfile, station: Station) -> tuple[ProfileMeasurement, np.ndarray]:
-    m = analyze(profile.x, profile.z, expect_x=0.0)  # the line is aimed at the waypoint
+    # The line is aimed at the waypoint: the feature at x = 0 is the crack.
+    m = analyze(profile.x, profile.z, expect_x=0.0)
+    if not m.ok and m.reason.startswith("feature spans a gap"):
+        # near junctions the groove is wider and its walls hide more of the floor
+        m = analyze(profile.x, profile.z, expect_x=0.0, max_gap=MAX_GAP)
     if not m.ok:
         near = np.abs(profile.x) <= WINDOW
         retry = analyze(np.where(near, profile.x, np.nan), np.where(near, profile.z, np.nan),
-                        expect_x=0.0, min_valid=int(near.sum() // 5))
+                        expect_x=0.0, max_gap=MAX_GAP, min_valid=int(near.sum() // 5))
         if retry.ok:
             m = retry
     if not m.ok:
@@ -170,10 +177,13 @@ def _measure(profile: LaserProfile, station: Station) -> tuple[ProfileMeasuremen
     return m, geometry.apply(T_base_laser, P_laser)
 
 
-def refine(route: Route, profiles: list[list[LaserProfile]], station: Station) -> list[RefinedStroke]:
+def refine(route: Route, profiles: list[list[LaserProfile]], station: Station, *,
+           strict: bool = True) -> list[RefinedStroke]:
     """Laser-corrected waypoints and areas for every stroke of a route.
 
     ``profiles[k][i]`` is the profile taken at the scan pose of point ``i`` of stroke ``k``.
+    With ``strict=False`` (a pass that will be scanned again) a failed point whose neighbours
+    disagree takes their mean instead of stopping.
 
     Raises
     ------
@@ -211,8 +221,22 @@ def refine(route: Route, profiles: list[list[LaserProfile]], station: Station) -
         area = np.array([m.area_below for m, _ in results])
         width = np.array([m.width for m, _ in results])
         depth = np.array([m.depth for m, _ in results])
-        reasons = tuple("" if m.ok else m.reason for m, _ in results)
+        reasons = ["" if m.ok else m.reason for m, _ in results]
         idx = np.arange(len(ok))
+        reasons = tuple(reasons)
+        # The line was laid across the RGB-D tangent; where the RGB-D point is off a curved
+        # crack, the true crack runs at an angle to that. A straight groove crossed at theta
+        # from the perpendicular shows width / cos(theta) and area / cos(theta): take the
+        # true direction from the refined points and undo the stretch.
+        line = np.array([(p.T_base_flange @ station.tool.T_flange_laser)[:3, 0] for p in scans])
+        line = line[keep]
+        if ok.sum() >= 2:
+            t_true = tangents(points[ok])
+            across = np.cross(stroke.normals[ok], t_true)
+            across /= np.linalg.norm(across, axis=1, keepdims=True)
+            cos = np.clip(np.abs(np.sum(line[ok] * across, axis=1)), 0.5, 1.0)
+            area[ok] *= cos
+            width[ok] *= cos
         # failed points: the RGB-D point moved by the neighbours' mean correction
         correction = points[ok] - stroke.points[ok]
         for axis in range(3):
@@ -224,7 +248,7 @@ def refine(route: Route, profiles: list[list[LaserProfile]], station: Station) -
             neighbours = [area[j[-1]] for j in (before,) if len(j)] + \
                          [area[j[0]] for j in (after,) if len(j)]
             mean = float(np.mean(neighbours))
-            if len(neighbours) == 2 and abs(neighbours[0] - neighbours[1]) > AGREE * mean:
+            if strict and len(neighbours) == 2 and abs(neighbours[0] - neighbours[1]) > AGREE * mean:
                 raise CrackfillError(
                     f"stroke {k} point {i}: the laser profile failed ({reasons[i]}) and its "
                     f"neighbours disagree on the area ({neighbours[0] * 1e6:.1f} and "
