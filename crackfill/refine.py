@@ -158,9 +158,12 @@ WINDOW = 0.03
 MAX_GAP = 0.006
 
 
-def _measure(profile: LaserProfile, station: Station) -> tuple[ProfileMeasurement, np.ndarray]:
+def _measure(profile: LaserProfile,
+             station: Station) -> tuple[ProfileMeasurement, np.ndarray, bool]:
+    """The measurement, its centre in the base frame, and whether it needed a second try."""
     # The line is aimed at the waypoint: the feature at x = 0 is the crack.
     m = analyze(profile.x, profile.z, expect_x=0.0)
+    first = m.ok
     if not m.ok and m.reason.startswith("feature spans a gap"):
         # near junctions the groove is wider and its walls hide more of the floor
         m = analyze(profile.x, profile.z, expect_x=0.0, max_gap=MAX_GAP)
@@ -171,10 +174,10 @@ def _measure(profile: LaserProfile, station: Station) -> tuple[ProfileMeasuremen
         if retry.ok:
             m = retry
     if not m.ok:
-        return m, np.full(3, np.nan)
+        return m, np.full(3, np.nan), False
     P_laser = np.array([m.centre_x, 0.0, m.centre_z])
     T_base_laser = profile.T_base_flange @ station.tool.T_flange_laser
-    return m, geometry.apply(T_base_laser, P_laser)
+    return m, geometry.apply(T_base_laser, P_laser), not first
 
 
 def refine(route: Route, profiles: list[list[LaserProfile]], station: Station, *,
@@ -199,7 +202,7 @@ def refine(route: Route, profiles: list[list[LaserProfile]], station: Station, *
             raise CrackfillError(f"stroke {k}: {len(scans)} profiles for {len(stroke.points)} "
                                  "waypoints: scan every waypoint once")
         results = [_measure(p, station) for p in scans]
-        ok = np.array([m.ok for m, _ in results])
+        ok = np.array([r[0].ok for r in results])
         # The RGB-D tips can lie past the true crack ends: flat profiles there are not a crack.
         keep = np.ones(len(ok), bool)
         for order in (range(len(ok)), range(len(ok) - 1, -1, -1)):
@@ -217,12 +220,23 @@ def refine(route: Route, profiles: list[list[LaserProfile]], station: Station, *
         if not ok.any():
             raise CrackfillError(f"stroke {k}: no profile found the crack (first reason: "
                                  f"{results[0][0].reason}); check the scan poses and the laser")
-        points = np.array([P for _, P in results])
-        area = np.array([m.area_below for m, _ in results])
-        width = np.array([m.width for m, _ in results])
-        depth = np.array([m.depth for m, _ in results])
-        reasons = ["" if m.ok else m.reason for m, _ in results]
+        points = np.array([r[1] for r in results])
+        area = np.array([r[0].area_below for r in results])
+        width = np.array([r[0].width for r in results])
+        depth = np.array([r[0].depth for r in results])
+        reasons = ["" if r[0].ok else r[0].reason for r in results]
         idx = np.arange(len(ok))
+        # A second try (a long shadow bridged, or only the middle of the line) is trusted only
+        # if its area agrees with the first-try measurements around it.
+        second = np.array([r[2] for r in results])
+        for i in idx[ok & second]:
+            near = idx[ok & ~second & (np.abs(idx - i) <= 3)]
+            if len(near):
+                expected = float(np.median(area[near]))
+                if abs(area[i] - expected) > AGREE * expected:
+                    ok[i] = False
+                    reasons[i] = (f"a second try measured {area[i] * 1e6:.1f} mm^2 where its "
+                                  f"neighbours measured {expected * 1e6:.1f} mm^2")
         reasons = tuple(reasons)
         # The line was laid across the RGB-D tangent; where the RGB-D point is off a curved
         # crack, the true crack runs at an angle to that. A straight groove crossed at theta
