@@ -49,6 +49,12 @@ DEFAULTS = {
 OUTPUTS = ("logits", "probabilities")
 
 
+
+def _cv2_reason(exc: Exception) -> str:
+    """The last line of an OpenCV error: the part that says what went wrong."""
+    text = str(exc).strip()
+    return text.splitlines()[-1] if text else type(exc).__name__
+
 def sidecar_path(model: Path) -> Path:
     """The sidecar JSON of a model file: same folder and stem, ``.json``."""
     return model.with_suffix(".json")
@@ -117,7 +123,7 @@ def read_net(model: Path):
     try:
         return _net(str(model), stat.st_mtime_ns, stat.st_size)
     except cv2.error as exc:
-        reason = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
+        reason = _cv2_reason(exc)
         raise CrackfillError(
             f"{model}: OpenCV cannot read it as an ONNX model ({reason}); expected an ONNX "
             f"network file, e.g. written by torch.onnx.export"
@@ -176,7 +182,7 @@ def segment(rgb: np.ndarray, model: Path,
         net.setInput(blob)
         out = np.asarray(net.forward())
     except cv2.error as exc:
-        reason = str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__
+        reason = _cv2_reason(exc)
         raise CrackfillError(
             f"{model}: running the network on a {tuple(blob.shape)} input failed ({reason}); "
             f"expected a network taking one NCHW float32 RGB image"
