@@ -474,3 +474,21 @@ def test_json_round_trip(method, start):
         assert a.component == b.component and a.branches == b.branches
     assert back.air_length == r.air_length and back.process_length == r.process_length
     assert back.to_json() == text
+
+
+def test_a_tapering_stroke_starts_at_its_narrow_end(monkeypatch):
+    # widths from 12 mm at x = 0 down to 4 mm at x = 0.15: priming is shorter at the narrow end
+    taper = lambda P: 0.012 - 0.008 * P[:, 0] / 0.15  # noqa: E731
+    line = [np.array([[0.0, 0.0, 0.0], [0.15, 0.0, 0.0]])]
+    for polyline in (line, [line[0][::-1]]):
+        r = route(graph_from_polylines(polyline, width=taper))
+        assert r.strokes[0].points[0][0] == pytest.approx(0.15)
+        assert r.strokes[0].widths[0] < r.strokes[0].widths[-1]
+    # ... unless that lengthens the air moves: a start beside the wide end keeps it first
+    r = route(graph_from_polylines(line, width=taper), start=np.array([-0.05, 0.0, 0.0]))
+    assert r.strokes[0].points[0][0] == pytest.approx(0.0)
+    # even widths leave the direction to the air moves alone
+    g = graph_from_polylines(scattered(6, 1))
+    kept = route(g).strokes
+    monkeypatch.setattr("crackfill.route.NARROW_RATIO", 0.0)   # never turn a stroke
+    assert all(np.array_equal(a.points, b.points) for a, b in zip(kept, route(g).strokes))
