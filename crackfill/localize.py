@@ -104,13 +104,19 @@ def robust_depth(depth, rc, *, exclude=None, window_px: int = 9, max_window_px: 
     return z
 
 
+NORMAL_SLOPE_SE_MAX = np.tan(np.radians(2.0))
+"""A plane fit whose slope is this uncertain (its standard error) is not trusted."""
+
+
 def surface_normals(depth, rc, K, *, exclude=None, window_px: int = 31,
                     max_window_px: int = 255) -> np.ndarray:
     """Unit normals (N, 3) in the camera frame of the surface around each pixel.
 
     A plane is fitted (least squares) to the deprojected valid pixels of a window; the normal
     points towards the camera. A fit is trusted only when the pixels spread in two directions
-    (not a thin strip beside the crack) and the normal faces the camera within 60 deg; otherwise
+    (not a thin strip beside the crack), the normal faces the camera within 60 deg and the
+    slope is known to NORMAL_SLOPE_SE_MAX (residual spread over the pixels' spread: a few
+    noisy pixels between wide grooves tilt a plane by 10-25 deg); otherwise
     the window doubles, up to ``max_window_px``. Where no window gives a trusted fit the
     optical axis is returned reversed, ``(0, 0, -1)``.
     """
@@ -143,7 +149,10 @@ def surface_normals(depth, rc, K, *, exclude=None, window_px: int = 31,
             n = vt[-1]
             if n @ pts.mean(axis=0) > 0:  # towards the camera (the camera is at the origin)
                 n = -n
-            if sv[1] < 0.3 * sv[0] or -n[2] < np.cos(np.radians(60.0)):
+            # standard error of the slope along the plane's narrower spread (rad)
+            slope_se = sv[2] / (np.sqrt(len(pts)) * sv[1])
+            if (sv[1] < 0.3 * sv[0] or -n[2] < np.cos(np.radians(60.0))
+                    or slope_se > NORMAL_SLOPE_SE_MAX):
                 failed.append(i)
                 continue
             normals[i] = n / np.linalg.norm(n)
