@@ -698,7 +698,8 @@ def _eval_segmentation(args: argparse.Namespace) -> int:
     backend = args.backend or ("onnx" if args.model else "model")
     result = evaluate_folder(Path(args.images), Path(args.masks), backend=backend,
                              model=args.model, threshold=args.threshold, split=args.split,
-                             dataset=args.dataset, progress=None if args.quiet else lambda line: print(line, flush=True))
+                             dataset=args.dataset, figure_panels=6 if args.figure else 0,
+                             progress=None if args.quiet else lambda line: print(line, flush=True))
     print(f"{result['n_images']} images{' of the ' + args.split + ' split' if args.split else ''} "
           f"({backend}"
           f"{', ' + str(args.model) if args.model else ''}): pooled over all pixels")
@@ -708,9 +709,12 @@ def _eval_segmentation(args: argparse.Namespace) -> int:
           f"{result['recall_tol2']:.3f}  F1 {result['f1_tol2']:.3f}")
     print(f"  latency    {result['latency_s_mean']:.3f} s per image on average, "
           f"{result['latency_s_max']:.3f} s at most")
+    figure = result.pop("figure", None)
     if args.json:
         path = write_atomic(Path(args.json), json.dumps(result, indent=1) + "\n")
         print(f"wrote {path}")
+    if figure is not None:
+        print(f"wrote {write_atomic(Path(args.figure), figure)}")
     return 0
 
 
@@ -774,6 +778,8 @@ def _add_segmentation_commands(sub) -> None:
     eval_cmd.add_argument("--dataset", default=None,
                           help="dataset name for --split (default: the folder above IMAGES_DIR)")
     eval_cmd.add_argument("--json", default=None, metavar="OUT", help="write the scores here")
+    eval_cmd.add_argument("--figure", default=None, metavar="PNG",
+                          help="draw the six images of lowest F1 (found, false, missed pixels)")
     eval_cmd.add_argument("--quiet", action="store_true", help="no line per image")
     eval_cmd.set_defaults(func=_eval_segmentation)
 
@@ -940,8 +946,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="flange pose at capture: UR pose text p[...] or a file holding it")
     detect.add_argument("--station", default=None,
                         help="station file or shipped name (hand-eye, spacing; default bench)")
-    detect.add_argument("--backend", default="classical", choices=("classical", "model", "onnx"),
-                        help="segmentation backend (default classical)")
+    detect.add_argument("--backend", default="model", choices=("classical", "model", "onnx"),
+                        help="segmentation backend: model (the shipped network, default), "
+                        "classical (no network) or onnx (your --model)")
     detect.add_argument("--model", default=None, help="ONNX model file for --backend onnx")
     detect.add_argument("--out", required=True, metavar="DIR", help="output folder")
     detect.set_defaults(func=_detect)

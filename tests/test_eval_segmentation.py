@@ -144,6 +144,16 @@ def test_cli_writes_the_json_keys(folders, tmp_path, capsys):
                 "latency_s_mean"):
         assert key in result
     assert result["n_images"] == 2 and result["backend"] == "onnx"
+    assert "figure" not in result
+
+
+def test_cli_draws_the_worst_images(folders, tmp_path):
+    images, masks, model = folders
+    out = tmp_path / "worst.png"
+    assert main(["eval-segmentation", str(images), str(masks), "--model", str(model),
+                 "--figure", str(out), "--quiet"]) == 0
+    picture = cv2.imread(str(out))
+    assert picture is not None and picture.shape[1] > 2 * picture.shape[0] > 0  # two panels
 
 
 def test_cli_error_names_the_folder(tmp_path, capsys):

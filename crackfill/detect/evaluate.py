@@ -121,7 +121,7 @@ def _read(path: Path, flag: int) -> np.ndarray:
 def evaluate_folder(images_dir: Path, masks_dir: Path, *, backend: str = "model",
                     model: Path | None = None, threshold: float | None = None,
                     split: str | None = None, dataset: str | None = None,
-                    progress=None) -> dict:
+                    figure_panels: int = 0, progress=None) -> dict:
     """Segment every image of ``images_dir`` and score it against ``masks_dir``.
 
     Returns the pooled :meth:`PooledScores.summary` plus ``backend``, ``model`` and
@@ -148,7 +148,7 @@ def evaluate_folder(images_dir: Path, masks_dir: Path, *, backend: str = "model"
         if not pairs:
             raise CrackfillError(f"{images_dir}: no image of dataset {dataset!r} is in the "
                                  f"{split} split")
-    scores, rows = PooledScores(), []
+    scores, rows, kept = PooledScores(), [], []
     for k, (image_path, mask_path) in enumerate(pairs):
         rgb = cv2.cvtColor(_read(image_path, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
         true = _read(mask_path, cv2.IMREAD_GRAYSCALE) > 0
@@ -164,12 +164,23 @@ def evaluate_folder(images_dir: Path, masks_dir: Path, *, backend: str = "model"
         one = f1_scores(pred, true, tolerance_px=TOLERANCE_PX)
         rows.append({"stem": image_path.stem, "f1_exact": one["f1"], "f1_tol2": one["f1_tol"],
                      "latency_s": latency})
+        if figure_panels:   # the worst so far, at most figure_panels of them
+            kept = sorted(kept + [(one["f1_tol"], image_path.name, rgb, pred, true)],
+                          key=lambda item: item[0])[:figure_panels]
         if progress:
             progress(f"[{k + 1}/{len(pairs)}] {image_path.name}: F1 (2 px) "
                      f"{one['f1_tol']:.3f}, {latency:.3f} s")
-    return scores.summary() | {"backend": backend, "split": split, "dataset": dataset,
-                               "model": None if model is None else str(model),
-                               "per_image": rows}
+    result = scores.summary() | {"backend": backend, "split": split, "dataset": dataset,
+                                 "model": None if model is None else str(model),
+                                 "per_image": rows}
+    if figure_panels:
+        from crackfill.report.figures import segmentation_figure
+
+        result["figure"] = segmentation_figure(
+            [(f"{name}: F1 (2 px) {f1:.2f}", rgb, pred, true) for f1, name, rgb, pred, true in kept],
+            title=f"{Path(images_dir)} ({backend}), the {len(kept)} lowest F1",
+            tolerance_px=TOLERANCE_PX)
+    return result
 
 
 def centreline_coverage(pred: np.ndarray, true: np.ndarray, *,

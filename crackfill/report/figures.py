@@ -10,7 +10,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["simulation_figure", "detection_figure", "calibration_figure"]
+__all__ = ["simulation_figure", "detection_figure", "calibration_figure",
+           "segmentation_figure"]
 
 
 def _png(fig) -> bytes:
@@ -42,6 +43,37 @@ def simulation_figure(rgb: np.ndarray, depth: np.ndarray, profile_x: np.ndarray,
     axes[2].set_title(f"laser profile across the crack ({np.isfinite(profile_z).sum()} points)")
     axes[2].grid(alpha=0.3)
     fig.suptitle(title)
+    return _png(fig)
+
+
+def segmentation_figure(panels: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]], *,
+                        title: str, tolerance_px: float = 2.0) -> bytes:
+    """Predicted against true crack pixels, one panel per image: ``(name, rgb, pred, true)``.
+
+    Green: predicted within ``tolerance_px`` of a true pixel; red: predicted, far from any true
+    pixel (false positive); blue: true, far from any prediction (missed).
+    """
+    from scipy import ndimage as ndi
+
+    cols = min(3, len(panels))
+    rows = -(-len(panels) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 3.9 * rows), layout="constrained",
+                             squeeze=False)
+    for ax in axes.flat:
+        ax.set_axis_off()
+    for ax, (name, rgb, pred, true) in zip(axes.flat, panels):
+        near_true = ndi.distance_transform_edt(~true) <= tolerance_px if true.any() else \
+            np.zeros_like(true)
+        near_pred = ndi.distance_transform_edt(~pred) <= tolerance_px if pred.any() else \
+            np.zeros_like(pred)
+        shown = rgb.astype(float) / 255.0 * 0.6
+        shown[pred & near_true] = (0.1, 0.9, 0.2)
+        shown[pred & ~near_true] = (1.0, 0.15, 0.1)
+        shown[true & ~near_pred] = (0.2, 0.4, 1.0)
+        ax.imshow(shown)
+        ax.set_title(name, fontsize=9)
+    fig.suptitle(f"{title}\ngreen: found (within {tolerance_px:g} px), red: false crack, "
+                 f"blue: missed")
     return _png(fig)
 
 
