@@ -681,9 +681,13 @@ def _train_segmentation(args: argparse.Namespace) -> int:
                                  f"got {getattr(args, name)}")
     if args.sim_frames < 0:
         raise CrackfillError(f"--sim-frames must be 0 or more, got {args.sim_frames}")
+    if args.sim_repeat < 1:
+        raise CrackfillError(f"--sim-repeat must be 1 or more, got {args.sim_repeat}")
     config = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, crop_px=args.crop_px,
-                         seed=args.seed, sim_frames=args.sim_frames)
+                         lr=args.lr, seed=args.seed, sim_frames=args.sim_frames,
+                         sim_repeat=args.sim_repeat)
     train(Path(args.data), Path(args.out), config, resume=args.resume,
+          init=None if args.init is None else Path(args.init),
           log=lambda line: print(line, flush=True))
     return 0
 
@@ -743,7 +747,13 @@ def _add_segmentation_commands(sub) -> None:
                            help="side of the square training crops, px (default 256)")
     train_cmd.add_argument("--sim-frames", type=int, default=4,
                            help="simulator frames per shipped specimen (default 4; 0: none)")
+    train_cmd.add_argument("--sim-repeat", type=int, default=3,
+                           help="crops of each simulator frame per epoch (default 3)")
+    train_cmd.add_argument("--lr", type=float, default=3e-3,
+                           help="peak learning rate (default 3e-3)")
     train_cmd.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    train_cmd.add_argument("--init", default=None, metavar="PT",
+                           help="fine-tune: start from the weights of this checkpoint")
     train_cmd.add_argument("--resume", action="store_true",
                            help="go on from OUT/last.pt with the same settings")
     train_cmd.set_defaults(func=_train_segmentation)

@@ -144,6 +144,18 @@ def test_training_run_exports_a_model_the_onnx_backend_runs(tiny_pool, tmp_path)
                  resume=True, log=lambda line: None)
     assert [h["epoch"] for h in more["history"]] == [1, 2]
 
+    # fine-tuning starts from those weights with a fresh schedule
+    tuned = train(tiny_pool, tmp_path / "tuned", TrainConfig(epochs=1, batch_size=2, crop_px=64,
+                                                             sim_frames=0, val_every=1),
+                  init=tmp_path / "best.pt", log=lambda line: None)
+    assert [h["epoch"] for h in tuned["history"]] == [1]
+    with pytest.raises(CrackfillError, match="resume and init exclude each other"):
+        train(tiny_pool, tmp_path, config, resume=True, init=tmp_path / "best.pt",
+              log=lambda line: None)
+    with pytest.raises(CrackfillError, match=r"nothing\.pt: cannot load network weights"):
+        train(tiny_pool, tmp_path / "x", config, init=tmp_path / "nothing.pt",
+              log=lambda line: None)
+
 
 def test_resume_without_a_checkpoint_says_so(tiny_pool, tmp_path):
     with pytest.raises(CrackfillError, match=r"last\.pt: no checkpoint to resume from"):

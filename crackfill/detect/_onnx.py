@@ -15,6 +15,11 @@ by ``(x - mean) / std``, and giving one map of crack scores: ``(1, 1, h, w)`` (c
     ``"probabilities"`` (used as they are).
 ``threshold``
     crack where ``prob > threshold``; default 0.5 (``segment(threshold=...)`` overrides it).
+``fill_holes_px``
+    holes in the mask (background enclosed by crack) of at most this many pixels become
+    crack; default 0 (none). A wide groove's flat floor can dip under the threshold in
+    patches, and each such hole would put a loop in the centreline; the space a real crack
+    network encloses is far larger.
 ``notes``
     free text, ignored.
 """
@@ -28,6 +33,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from skimage.morphology import remove_small_holes
 
 from crackfill.errors import CrackfillError
 
@@ -44,6 +50,7 @@ DEFAULTS = {
     "std": [1.0, 1.0, 1.0],
     "output": "logits",
     "threshold": 0.5,
+    "fill_holes_px": 0,
     "notes": "",
 }
 OUTPUTS = ("logits", "probabilities")
@@ -105,6 +112,9 @@ def load_sidecar(model: Path) -> dict:
     if not isinstance(th, (int, float)) or isinstance(th, bool) or not 0.0 < th < 1.0:
         _fail(path, "threshold", th, "a number between 0 and 1 (exclusive)")
     settings["threshold"] = float(th)
+    holes = settings["fill_holes_px"]
+    if not isinstance(holes, int) or isinstance(holes, bool) or holes < 0:
+        _fail(path, "fill_holes_px", holes, "a whole number of pixels >= 0")
     return settings
 
 
@@ -130,7 +140,7 @@ def read_net(model: Path):
         ) from None
 
 
-def _prepare(rgb: np.ndarray, settings: dict) -> tuple[np.ndarray, tuple[int, int]]:
+def prepare(rgb: np.ndarray, settings: dict) -> tuple[np.ndarray, tuple[int, int]]:
     """The network input (1, 3, h, w) float32 and the (h, w) of the image inside it."""
     x = rgb.astype(np.float32) / 255.0
     h, w = rgb.shape[:2]
@@ -150,7 +160,7 @@ def _prepare(rgb: np.ndarray, settings: dict) -> tuple[np.ndarray, tuple[int, in
     return np.ascontiguousarray(x.transpose(2, 0, 1)[None], dtype=np.float32), inner
 
 
-def _crack_prob(out: np.ndarray, settings: dict, model: Path) -> np.ndarray:
+def crack_prob(out: np.ndarray, settings: dict, model: Path) -> np.ndarray:
     """The crack channel of the network output as a (h, w) probability map."""
     shape = tuple(out.shape)
     if out.ndim == 3 and shape[0] == 1:
@@ -177,7 +187,7 @@ def segment(rgb: np.ndarray, model: Path,
     net = read_net(model)
     settings = load_sidecar(model)
     threshold = settings["threshold"] if threshold is None else float(threshold)
-    blob, (ih, iw) = _prepare(rgb, settings)
+    blob, (ih, iw) = prepare(rgb, settings)
     try:
         net.setInput(blob)
         out = np.asarray(net.forward())
@@ -187,7 +197,7 @@ def segment(rgb: np.ndarray, model: Path,
             f"{model}: running the network on a {tuple(blob.shape)} input failed ({reason}); "
             f"expected a network taking one NCHW float32 RGB image"
         ) from None
-    prob = _crack_prob(out, settings, model)
+    prob = crack_prob(out, settings, model)
     bh, bw = blob.shape[2:]
     if prob.shape != (bh, bw):  # e.g. a network giving a map at a stride
         prob = cv2.resize(prob, (bw, bh), interpolation=cv2.INTER_LINEAR)
@@ -196,4 +206,7 @@ def segment(rgb: np.ndarray, model: Path,
     if prob.shape != (h, w):
         prob = cv2.resize(prob, (w, h), interpolation=cv2.INTER_LINEAR)
     prob = np.clip(prob, 0.0, 1.0).astype(np.float32)
-    return prob, prob > threshold, threshold
+    mask = prob > threshold
+    if settings["fill_holes_px"]:
+        mask = remove_small_holes(mask, max_size=settings["fill_holes_px"])
+    return prob, mask, threshold

@@ -159,9 +159,14 @@ def _save(path: Path, state: dict) -> None:
 
 
 def train(data: Path, out: Path, config: TrainConfig = TrainConfig(), *, resume: bool = False,
-          log=print) -> dict:
+          init: Path | None = None, log=print) -> dict:
     """Train on the pool under ``data`` (plus simulator frames), write ``out``; returns the
-    final ``training.json`` dict."""
+    final ``training.json`` dict.
+
+    ``resume``: go on from ``out/last.pt`` (network, optimiser, schedule). ``init``: start
+    from the network weights of a checkpoint (``best.pt``/``last.pt`` of another run) with a
+    fresh optimiser and schedule: fine-tuning.
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(config.seed)
@@ -195,6 +200,16 @@ def train(data: Path, out: Path, config: TrainConfig = TrainConfig(), *, resume:
 
     start_epoch, history, best = 0, [], {"score": -1.0, "epoch": None}
     last = out / "last.pt"
+    if init is not None:
+        if resume:
+            raise CrackfillError("resume and init exclude each other: resume goes on from "
+                                 f"{last}, init starts anew from other weights")
+        try:
+            net.load_state_dict(torch.load(init, weights_only=False)["net"])
+        except (OSError, KeyError, RuntimeError) as exc:
+            raise CrackfillError(f"{init}: cannot load network weights from it ({exc}); "
+                                 f"give a best.pt or last.pt of train-segmentation") from None
+        log(f"starting from the weights of {init}")
     if resume:
         if not last.is_file():
             raise CrackfillError(f"{last}: no checkpoint to resume from; drop --resume")
