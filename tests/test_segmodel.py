@@ -118,7 +118,8 @@ def tiny_pool(tmp_path_factory):
 
 def test_training_run_exports_a_model_the_onnx_backend_runs(tiny_pool, tmp_path):
     pytest.importorskip("onnx", reason="torch.onnx.export needs the onnx package (train extra)")
-    config = TrainConfig(epochs=1, batch_size=2, crop_px=64, sim_frames=0, val_every=1)
+    config = TrainConfig(epochs=1, batch_size=2, crop_px=64, sim_frames=0, sim_val_frames=0,
+                         val_every=1)
     report = train(tiny_pool, tmp_path, config, log=lambda line: None)
     for name in ("last.pt", "best.pt", "crack_seg.onnx", "crack_seg.json", "training.json"):
         assert (tmp_path / name).is_file(), name
@@ -140,13 +141,13 @@ def test_training_run_exports_a_model_the_onnx_backend_runs(tiny_pool, tmp_path)
 
     # resume goes on from last.pt to the new last epoch
     more = train(tiny_pool, tmp_path, TrainConfig(epochs=2, batch_size=2, crop_px=64,
-                                                  sim_frames=0, val_every=1),
+                                                  sim_frames=0, sim_val_frames=0, val_every=1),
                  resume=True, log=lambda line: None)
     assert [h["epoch"] for h in more["history"]] == [1, 2]
 
     # fine-tuning starts from those weights with a fresh schedule
     tuned = train(tiny_pool, tmp_path / "tuned", TrainConfig(epochs=1, batch_size=2, crop_px=64,
-                                                             sim_frames=0, val_every=1),
+                                                             sim_frames=0, sim_val_frames=0, val_every=1),
                   init=tmp_path / "best.pt", log=lambda line: None)
     assert [h["epoch"] for h in tuned["history"]] == [1]
     with pytest.raises(CrackfillError, match="resume and init exclude each other"):
@@ -159,5 +160,5 @@ def test_training_run_exports_a_model_the_onnx_backend_runs(tiny_pool, tmp_path)
 
 def test_resume_without_a_checkpoint_says_so(tiny_pool, tmp_path):
     with pytest.raises(CrackfillError, match=r"last\.pt: no checkpoint to resume from"):
-        train(tiny_pool, tmp_path, TrainConfig(epochs=1, sim_frames=0), resume=True,
-              log=lambda line: None)
+        train(tiny_pool, tmp_path, TrainConfig(epochs=1, sim_frames=0, sim_val_frames=0),
+              resume=True, log=lambda line: None)

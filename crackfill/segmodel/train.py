@@ -8,8 +8,10 @@ Schedule
     AdamW, learning rate warmed up over the first epoch, then cosine-annealed to 2 % of it.
 Validation
     Every ``val_every`` epochs, on the whole validation images of each dataset (the split of
-    :mod:`crackfill.segmodel.data`), with :class:`crackfill.detect.evaluate.PooledScores`. The
-    best checkpoint is the one with the highest mean F1 (2 px) over the photograph datasets.
+    :mod:`crackfill.segmodel.data`) and on ``sim_val_frames`` simulator frames per specimen
+    rendered with seed ``seed + 1`` (poses and textures no training frame has), with
+    :class:`crackfill.detect.evaluate.PooledScores`. The best checkpoint is the one with the
+    highest mean F1 (2 px) over :data:`SELECTION_DATASETS`.
     The exported threshold is the one of a grid that maximises that mean on the validation
     split, so validation scores at that threshold are slightly optimistic; it is reported.
 Outputs (in ``out``)
@@ -41,7 +43,7 @@ from crackfill.segmodel.network import MEAN, STD, CrackDeepLab, count_parameters
 __all__ = ["TrainConfig", "loss_fn", "train", "export_onnx", "predict_logits"]
 
 POS_WEIGHT = 3.0
-PHOTO_DATASETS = ("deepcrack", "cfd")
+SELECTION_DATASETS = ("deepcrack", "cfd", "sim")
 """Datasets whose mean validation F1 (2 px) picks the best checkpoint and the threshold."""
 THRESHOLDS = tuple(np.round(np.arange(0.25, 0.80, 0.05), 2))
 
@@ -60,6 +62,8 @@ class TrainConfig:
     """Simulator frames per shipped specimen added to the training pool (0: none)."""
     sim_repeat: int = 3
     """How many crops of each simulator frame an epoch takes (the frames are large)."""
+    sim_val_frames: int = 1
+    """Simulator frames per specimen added to the validation split (0: none)."""
     val_every: int = 2
     threads: int = 0
     """torch threads; 0: all cores."""
@@ -127,8 +131,8 @@ def _validate(net, samples: list[pool.Sample], thresholds=(0.5,)) -> dict:
     return {t: {d: p.summary() for d, p in by.items()} for t, by in scores.items()}
 
 
-def _photo_f1(by_dataset: dict) -> float:
-    found = [by_dataset[d]["f1_tol2"] for d in PHOTO_DATASETS if d in by_dataset]
+def _selection_f1(by_dataset: dict) -> float:
+    found = [by_dataset[d]["f1_tol2"] for d in SELECTION_DATASETS if d in by_dataset]
     return float(np.mean(found)) if found else float(
         np.mean([v["f1_tol2"] for v in by_dataset.values()]))
 
@@ -185,6 +189,8 @@ def train(data: Path, out: Path, config: TrainConfig = TrainConfig(), *, resume:
         sims = pool.render_specimens(config.sim_frames, seed=config.seed)
         log(f"simulator: {len(sims)} frames rendered in {time.monotonic() - t:.0f} s")
         train_set += sims * config.sim_repeat
+    if config.sim_val_frames:
+        val_set += pool.render_specimens(config.sim_val_frames, seed=config.seed + 1)
     aug = pool.Augment(config.crop_px)
 
     net = CrackDeepLab()
@@ -247,7 +253,7 @@ def train(data: Path, out: Path, config: TrainConfig = TrainConfig(), *, resume:
         if (epoch + 1) % config.val_every == 0 or epoch + 1 == config.epochs:
             val = _validate(net, val_set)[0.5]
             entry["val_f1_tol2"] = {d: round(v["f1_tol2"], 4) for d, v in val.items()}
-            score = _photo_f1(val)
+            score = _selection_f1(val)
             if score > best["score"]:
                 best = {"score": score, "epoch": epoch + 1}
                 _save(out / "best.pt", {"net": net.state_dict(), "epoch": epoch + 1})
@@ -261,7 +267,7 @@ def train(data: Path, out: Path, config: TrainConfig = TrainConfig(), *, resume:
 
     net.load_state_dict(torch.load(out / "best.pt", weights_only=False)["net"])
     by_threshold = _validate(net, val_set, THRESHOLDS)
-    threshold = max(THRESHOLDS, key=lambda t: _photo_f1(by_threshold[t]))
+    threshold = max(THRESHOLDS, key=lambda t: _selection_f1(by_threshold[t]))
     metrics = by_threshold[threshold]
     notes = (f"crackfill DeepLabV3+ crack segmenter, best of epoch {best['epoch']}, threshold "
              f"{threshold} chosen on the validation split; trained on DeepCrack, CrackForest "
