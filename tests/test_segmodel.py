@@ -146,9 +146,10 @@ def test_training_run_exports_a_model_the_onnx_backend_runs(tiny_pool, tmp_path)
     assert [h["epoch"] for h in more["history"]] == [1, 2]
 
     # fine-tuning starts from those weights with a fresh schedule
-    tuned = train(tiny_pool, tmp_path / "tuned", TrainConfig(epochs=1, batch_size=2, crop_px=64,
-                                                             sim_frames=0, sim_val_frames=0, val_every=1),
-                  init=tmp_path / "best.pt", log=lambda line: None)
+    tune = TrainConfig(epochs=1, batch_size=2, crop_px=64, sim_frames=0, sim_val_frames=0,
+                       val_every=1)
+    tuned = train(tiny_pool, tmp_path / "tuned", tune, init=tmp_path / "best.pt",
+                  log=lambda line: None)
     assert [h["epoch"] for h in tuned["history"]] == [1]
     with pytest.raises(CrackfillError, match="resume and init exclude each other"):
         train(tiny_pool, tmp_path, config, resume=True, init=tmp_path / "best.pt",
