@@ -37,7 +37,7 @@ import numpy as np
 
 from crackfill import geometry, kinematics
 from crackfill.errors import CrackfillError
-from crackfill.refine import RefinedStroke
+from crackfill.refine import RefinedStroke, RefineWarning
 from crackfill.route import Route, Stroke
 from crackfill.sensors import LaserProfile
 from crackfill.station import Station
@@ -113,7 +113,8 @@ def paper_refine(route: Route, profiles: list[list[LaserProfile]],
     """Eq. 8-10: each waypoint moved to ``T_base_laser @ (c_x, 0, c_y)``.
 
     A profile without two edges keeps its RGB-D point and takes the mean area of the
-    stroke's measured points (the paper does not say; this keeps the baseline running).
+    stroke's measured points (the paper does not say; this keeps the baseline running); a
+    stroke with no measured point is left out with a RefineWarning, as crackfill does.
     """
     refined = []
     for k, (stroke, scans) in enumerate(zip(route.strokes, profiles, strict=True)):
@@ -128,9 +129,11 @@ def paper_refine(route: Route, profiles: list[list[LaserProfile]],
                 points[i] = geometry.apply(T_base_laser, np.array([cx, 0.0, cy]))
                 area[i] = a
                 ok[i] = True
-        if not ok.any():
-            raise CrackfillError(f"stroke {k}: the paper's heuristic found no crack in any "
-                                 "profile")
+        if not ok.any():   # as crackfill's refine(drop_unconfirmed=True): left out
+            warnings.warn(f"stroke {k}: the paper's heuristic found no crack in any profile; "
+                          f"left out ({stroke.length * 1e3:.0f} mm)", RefineWarning,
+                          stacklevel=2)
+            continue
         area[~ok] = float(np.mean(area[ok]))
         reasons = tuple("" if good else "no two edges (paper heuristic)" for good in ok)
         # the paper moves the nozzle to coordinates, straight down (base -z), as it scans
@@ -138,6 +141,9 @@ def paper_refine(route: Route, profiles: list[list[LaserProfile]],
         refined.append(RefinedStroke(points, stroke.points.copy(), down, area,
                                      np.full(n, np.nan), np.full(n, np.nan), ok, reasons,
                                      stroke.component))
+    if not refined:
+        raise CrackfillError(f"the paper's heuristic found no crack in any profile of the "
+                             f"{len(route.strokes)} stroke(s)")
     return refined
 
 

@@ -14,12 +14,13 @@ run and a summary:
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
-from crackfill.errors import CrackfillError
+from crackfill.errors import CrackfillError, CrackfillWarning
 
 __all__ = ["compare", "PAPER_FIXED_SPEEDS", "table2", "table3"]
 
@@ -55,8 +56,12 @@ def compare(specimens: list[str], seeds: list[int], *, station: str | None = Non
                 sim = SimStation(st, rng=numpy.random.default_rng(seed))
                 row = {"specimen": name, "seed": seed, "method": label}
                 try:
-                    result = run_workflow(st, seed=seed, speed=speed, method=method,
-                                          model=model, sim=sim, progress=None)
+                    with warnings.catch_warnings(record=True) as caught:
+                        warnings.simplefilter("always", CrackfillWarning)
+                        result = run_workflow(st, seed=seed, speed=speed, method=method,
+                                              model=model, sim=sim, progress=None)
+                    row["warnings"] = [str(w.message) for w in caught
+                                       if issubclass(w.category, CrackfillWarning)]
                 except CrackfillError as exc:
                     row |= {"eps_mean": None, "eps_median": None, "eps_std": None,
                             "cycle_s": None, "laser_vs_truth_rms_mm": None, "error": str(exc)}

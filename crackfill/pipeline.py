@@ -40,11 +40,12 @@ def capture_pose(station: Station, *, standoff: float = 0.45) -> np.ndarray:
     return geometry.flange_pose_for_sensor(station.tool.T_flange_camera, T_base_camera)
 
 
-def find_cracks(frame: RGBDFrame, station: Station, *, backend: str = "classical",
+def find_cracks(frame: RGBDFrame, station: Station, *, backend: str | None = None,
                 model: str | None = None, min_length: float = 0.02) -> Detection:
     """Segment, skeletonise and localise the cracks of one RGB-D frame.
 
-    ``min_length`` (m) drops components shorter than that on the surface.
+    ``backend`` names the segmenter (None: :data:`crackfill.detect.DEFAULT_BACKEND`, the
+    shipped model); ``min_length`` (m) drops components shorter than that on the surface.
 
     Raises
     ------
@@ -62,7 +63,7 @@ def find_cracks(frame: RGBDFrame, station: Station, *, backend: str = "classical
     if not valid.any():
         raise CrackfillError("the depth image has no valid pixel (all 0): check that the depth "
                              "stream was recorded and aligned to colour")
-    seg = detect.segment(frame.rgb, backend=backend, model=model)
+    seg = detect.segment(frame.rgb, backend=backend or detect.DEFAULT_BACKEND, model=model)
     z = float(np.median(frame.depth[valid]))
     min_length_px = min_length * frame.K[0, 0] / z
     graph_image = centerline.extract(seg.mask, min_length_px=min_length_px)
@@ -84,6 +85,8 @@ def scan_and_refine(route, sensors, station: Station, *, passes: int = 2):
     curved crack such a line crosses it at an angle, or misses a junction. Each further pass
     aims again at the refined points and their tangents (the default 2 passes double the scan
     time, a few seconds on a real scanner, and make curved and branching cracks measurable).
+    A stroke along which the first pass finds no crack is left out with a
+    :class:`crackfill.refine.RefineWarning` (the camera proposes, the laser confirms).
     Returns the refined strokes of the last pass (:class:`crackfill.refine.RefinedStroke`),
     whose ``rgbd_points`` are still the RGB-D waypoints.
     """
@@ -101,7 +104,8 @@ def scan_and_refine(route, sensors, station: Station, *, passes: int = 2):
             poses, joints = scan_poses(stroke, station, stroke_index=k, seed=seed)
             seed = joints[-1]
             profiles.append([sensors.profile(T) for T in poses])
-        refined = refine(current, profiles, station, strict=n == passes - 1, junctions=junctions)
+        refined = refine(current, profiles, station, strict=n == passes - 1,
+                         junctions=junctions, drop_unconfirmed=n == 0)
         if rgbd is not None:  # keep the RGB-D origin of each point for the comparison
             refined = [dataclasses.replace(r, rgbd_points=_nearest_rows(r.points, original))
                        for r, original in zip(refined, rgbd)]

@@ -89,7 +89,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from crackfill import kinematics
-from crackfill.errors import CrackfillError
+from crackfill.errors import CrackfillError, CrackfillWarning
 from crackfill.fileio import write_atomic
 
 __all__ = ["PlanStroke", "FillPlan", "PLAN_FORMAT", "plan", "plan_items", "describe",
@@ -402,7 +402,7 @@ EVENT_TOL = 1e-4
 R0_MAX = 1.0 - math.exp(-3.0)
 
 
-class PlanWarning(UserWarning):
+class PlanWarning(CrackfillWarning):
     """Something the planner did that the user should know (overfill, extrapolation, ...)."""
 
 

@@ -26,20 +26,21 @@ takes the linear interpolation of its neighbours' areas and stays flagged.
 from __future__ import annotations
 
 import json
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from crackfill import geometry, kinematics
-from crackfill.errors import CrackfillError
+from crackfill.errors import CrackfillError, CrackfillWarning
 from crackfill.fileio import read_json, write_atomic
 from crackfill.profile import ProfileMeasurement, analyze
 from crackfill.route import Route, Stroke
 from crackfill.sensors import LaserProfile
 from crackfill.station import Station
 
-__all__ = ["RefinedStroke", "scan_poses", "refine", "tangents", "AGREE", "save_waypoints",
+__all__ = ["RefinedStroke", "RefineWarning", "scan_poses", "refine", "tangents", "AGREE", "save_waypoints",
            "load_waypoints", "WAYPOINTS_FORMAT", "junction_points", "JUNCTION_RADIUS",
            "smooth_normals"]
 
@@ -232,20 +233,25 @@ def _measure(profile: LaserProfile,
 
 
 def refine(route: Route, profiles: list[list[LaserProfile]], station: Station, *,
-           strict: bool = True, junctions=None) -> list[RefinedStroke]:
+           strict: bool = True, junctions=None,
+           drop_unconfirmed: bool = False) -> list[RefinedStroke]:
     """Laser-corrected waypoints and areas for every stroke of a route.
 
     ``profiles[k][i]`` is the profile taken at the scan pose of point ``i`` of stroke ``k``.
     With ``strict=False`` (a pass that will be scanned again) a failed point whose neighbours
     disagree takes their mean instead of stopping. ``junctions`` (J, 3) are the points where
     branches meet (default: :func:`junction_points` of the route); a failed point within
-    :data:`JUNCTION_RADIUS` of one takes the interpolation of its neighbours.
+    :data:`JUNCTION_RADIUS` of one takes the interpolation of its neighbours. With
+    ``drop_unconfirmed``, a stroke along which no profile finds a crack (an RGB-D detection
+    the laser does not confirm: a block edge, a stain) is left out with a
+    :class:`RefineWarning` instead of stopping; the result then has fewer strokes.
 
     Raises
     ------
     CrackfillError
-        When a stroke has no usable profile, or a failed point's neighbours disagree on the
-        area (the message names the stroke, the point and the reason of the failure).
+        When a stroke has no usable profile (every stroke, with ``drop_unconfirmed``), or a
+        failed point's neighbours disagree on the area (the message names the stroke, the
+        point and the reason of the failure).
     """
     if len(profiles) != len(route.strokes):
         raise CrackfillError(f"{len(profiles)} profile lists for {len(route.strokes)} strokes")
@@ -262,18 +268,27 @@ def refine(route: Route, profiles: list[list[LaserProfile]], station: Station, *
         # Any other failure at an end has a measured neighbour on one side only: where the
         # crack curves, carrying that neighbour's correction over puts the point off the
         # crack (tens of mm on an S), so those points are dropped too.
+        unconfirmed = None
         if not any(r[0].ok or not r[0].reason.startswith("flat profile") for r in results):
-            raise CrackfillError(f"stroke {k}: every profile is flat: the laser found no crack "
-                                 "along this stroke (check the scan poses and the laser)")
+            unconfirmed = (f"stroke {k}: every profile is flat: the laser found no crack "
+                           "along this stroke")
+        elif not ok.any():
+            unconfirmed = (f"stroke {k}: no profile found the crack (first reason: "
+                           f"{results[0][0].reason})")
+        if unconfirmed and drop_unconfirmed:
+            warnings.warn(f"{unconfirmed}; left out ({stroke.length * 1e3:.0f} mm from "
+                          f"{_mm(stroke.points[0])} to {_mm(stroke.points[-1])} mm, base "
+                          f"frame): the RGB-D detection there is not a crack the laser sees",
+                          RefineWarning, stacklevel=2)
+            continue
+        if unconfirmed:
+            raise CrackfillError(f"{unconfirmed}; check the scan poses and the laser")
         keep = np.ones(len(ok), bool)
         for order in (range(len(ok)), range(len(ok) - 1, -1, -1)):
             for i in order:
                 if ok[i]:
                     break
                 keep[i] = False
-        if not keep.any():
-            raise CrackfillError(f"stroke {k}: no profile found the crack (first reason: "
-                                 f"{results[0][0].reason}); check the scan poses and the laser")
         results = [r for r, kept in zip(results, keep) if kept]
         ok = ok[keep]
         stroke = Stroke(stroke.points[keep], stroke.normals[keep], stroke.widths[keep],
@@ -347,7 +362,19 @@ def refine(route: Route, profiles: list[list[LaserProfile]], station: Station, *
             area[i] = mean
         refined.append(RefinedStroke(points, stroke.points.copy(), smooth_normals(stroke.normals),
                                      area, width, depth, ok, tuple(reasons), stroke.component))
+    if not refined:
+        raise CrackfillError(f"the laser confirmed none of the {len(route.strokes)} stroke(s): "
+                             "no crack to fill (see the warnings); check the scan poses and "
+                             "the laser, or the detection")
     return refined
+
+
+class RefineWarning(CrackfillWarning):
+    """A stroke the laser does not confirm, left out (``refine(drop_unconfirmed=True)``)."""
+
+
+def _mm(P) -> str:
+    return "(" + ", ".join(f"{v * 1e3:.0f}" for v in P) + ")"
 
 
 def save_waypoints(path, strokes: list[RefinedStroke], *, station: str) -> Path:

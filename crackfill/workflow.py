@@ -161,8 +161,10 @@ def run_workflow(station: Station, *, seed: int = 0, speed: str | float = "adapt
         scan = paper_scan_poses
     n_points = sum(len(r.points) for r in result.refined)
     n_failed = sum(int((~r.measured).sum()) for r in result.refined)
+    dropped = len(result.route.strokes) - len(result.refined)
     _stage(result, progress, "laser", t, f"{n_points} points refined, {n_failed} from "
-           "neighbours")
+           "neighbours" + (f"; {dropped} stroke(s) left out: the laser found no crack there"
+                           if dropped else ""))
 
     t = time.perf_counter()
     if model is None:

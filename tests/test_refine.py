@@ -101,6 +101,26 @@ def test_flat_profiles_past_the_crack_ends_are_dropped():
         refine(Route((stroke,), "graph"), [flat], STATION)
 
 
+def test_a_stroke_the_laser_does_not_confirm_can_be_left_out():
+    from crackfill.refine import RefineWarning
+
+    crack, edge = straight_stroke(), straight_stroke(direction=(0.0, 1.0, 0.0))
+    crack_poses, _ = scan_poses(crack, STATION)
+    edge_poses, _ = scan_poses(edge, STATION)
+    profiles = [[groove_profile(T) for T in crack_poses],
+                [groove_profile(T, flat=True) for T in edge_poses]]
+    route = Route((crack, edge), "graph")
+    with pytest.raises(CrackfillError, match="stroke 1: every profile is flat"):
+        refine(route, profiles, STATION)
+    with pytest.warns(RefineWarning, match=r"stroke 1: every profile is flat: .*; left out "
+                                           r"\(40 mm from"):
+        refined = refine(route, profiles, STATION, drop_unconfirmed=True)
+    assert len(refined) == 1 and len(refined[0].points) == 9
+    with pytest.warns(RefineWarning), pytest.raises(CrackfillError,
+                                                    match="the laser confirmed none of the 1"):
+        refine(Route((edge,), "graph"), profiles[1:], STATION, drop_unconfirmed=True)
+
+
 def test_smooth_normals_removes_a_spike_and_keeps_a_bend():
     from crackfill.refine import smooth_normals
 
