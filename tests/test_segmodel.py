@@ -71,6 +71,22 @@ def test_augment_gives_crops_with_their_masks():
         assert x[m].mean(axis=0)[0] < x[~m].mean(axis=0)[0]   # the crack stays dark
 
 
+def test_augment_can_centre_crops_on_edges_that_are_no_crack():
+    rgb = np.full((200, 300, 3), 200, np.uint8)
+    rgb[:, 200:] = 60                                   # a block's outline at x = 200
+    mask = np.zeros((200, 300), bool)
+    mask[100:103, 20:120] = True
+    rgb[mask] = 40
+    sample = data.Sample(rgb, mask, "test", "edge", "edge")
+    aug = data.Augment(48, crack_centred=0.0, edge_centred=1.0)
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        x, m = aug(sample, rng)
+        assert not m.any()                               # the crack is 80 px away
+        grey = x.astype(float).mean(axis=2)
+        assert grey.max() - grey.min() > 60              # both sides of the outline
+
+
 def test_network_shape_and_size():
     net = CrackDeepLab().eval()
     assert net(torch.zeros(2, 3, 96, 128)).shape == (2, 1, 96, 128)

@@ -154,14 +154,28 @@ class Augment:
     """Random crops and photometric changes of a sample, for training.
 
     A crop of ``size`` px is cut at a random scale (0.7-1.4), centred on a crack pixel with
-    probability ``crack_centred`` (cracks are a few per cent of the pixels); it is then flipped
+    probability ``crack_centred`` (cracks are a few per cent of the pixels), else with
+    probability ``edge_centred`` on an edge that is no crack (Canny edges 10 px or more from
+    the mask: a block's outline, a joint; hard negatives), else anywhere; it is then flipped
     and turned by multiples of 90 deg, and its brightness, contrast, gamma, colour balance,
     blur, JPEG-like noise and sharpness are varied.
     """
 
-    def __init__(self, size: int = 256, *, crack_centred: float = 0.7):
+    def __init__(self, size: int = 256, *, crack_centred: float = 0.7,
+                 edge_centred: float = 0.0):
         self.size = int(size)
         self.crack_centred = float(crack_centred)
+        self.edge_centred = float(edge_centred)
+        self._edges: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    def _edge_pixels(self, sample: Sample) -> tuple[np.ndarray, np.ndarray]:
+        key = id(sample.rgb)
+        if key not in self._edges:
+            grey = cv2.cvtColor(sample.rgb, cv2.COLOR_RGB2GRAY)
+            edges = cv2.Canny(cv2.GaussianBlur(grey, (5, 5), 1.5), 40, 100) > 0
+            near = cv2.dilate(sample.mask.astype(np.uint8), np.ones((21, 21), np.uint8)) > 0
+            self._edges[key] = np.nonzero(edges & ~near)
+        return self._edges[key]
 
     def __call__(self, sample: Sample, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         rgb, mask = self._crop(sample, rng)
@@ -175,8 +189,13 @@ class Augment:
         h, w = sample.mask.shape
         scale = float(np.exp(rng.uniform(np.log(0.7), np.log(1.4))))
         side = int(round(self.size / scale))
-        if rng.random() < self.crack_centred and sample.mask.any():
+        pick = rng.random()
+        ys = None
+        if pick < self.crack_centred and sample.mask.any():
             ys, xs = np.nonzero(sample.mask)
+        elif pick < self.crack_centred + self.edge_centred:
+            ys, xs = self._edge_pixels(sample)
+        if ys is not None and len(ys):
             i = int(rng.integers(len(ys)))
             cy, cx = ys[i] + rng.integers(-side // 4, side // 4 + 1), xs[i] + rng.integers(
                 -side // 4, side // 4 + 1)

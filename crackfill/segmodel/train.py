@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from skimage.morphology import remove_small_holes
 from torch.nn import functional as F
 
 from crackfill.detect.evaluate import PooledScores
@@ -44,7 +45,12 @@ __all__ = ["TrainConfig", "loss_fn", "train", "export_onnx", "predict_logits"]
 
 POS_WEIGHT = 3.0
 SELECTION_DATASETS = ("deepcrack", "cfd", "sim")
-"""Datasets whose mean validation F1 (2 px) picks the best checkpoint and the threshold."""
+"""Datasets whose mean validation F1 (2 px) picks the best checkpoint and the threshold
+("sim" only when ``sim_val_frames`` puts simulator frames in the validation split)."""
+FILL_HOLES_FRACTION = 1e-3
+"""Holes of at most this share of the image are filled (the sidecar's fill_holes_fraction):
+the floor of a wide simulated groove dips under the threshold in patches (tapered specimen:
+91 % of its centreline found without, 100 % with; DeepCrack validation F1 unchanged)."""
 THRESHOLDS = tuple(np.round(np.arange(0.25, 0.80, 0.05), 2))
 
 
@@ -62,8 +68,11 @@ class TrainConfig:
     """Simulator frames per shipped specimen added to the training pool (0: none)."""
     sim_repeat: int = 3
     """How many crops of each simulator frame an epoch takes (the frames are large)."""
-    sim_val_frames: int = 1
-    """Simulator frames per specimen added to the validation split (0: none)."""
+    edge_centred: float = 0.0
+    """Share of crops centred on an edge that is no crack (hard negatives, see Augment)."""
+    sim_val_frames: int = 0
+    """Simulator frames per specimen added to the validation split (0, default: none; the
+    shipped model was chosen on the photographs alone)."""
     val_every: int = 2
     threads: int = 0
     """torch threads; 0: all cores."""
@@ -120,13 +129,16 @@ class _Progress:
 
 
 def _validate(net, samples: list[pool.Sample], thresholds=(0.5,)) -> dict:
-    """Pooled scores per dataset and threshold: ``{threshold: {dataset: summary}}``."""
+    """Pooled scores per dataset and threshold: ``{threshold: {dataset: summary}}``, with the
+    holes the shipped sidecar fills filled."""
     net.eval()
     scores = {t: {} for t in thresholds}
     for s in samples:
         prob = 1.0 / (1.0 + np.exp(-predict_logits(net, s.rgb)))
+        largest = int(FILL_HOLES_FRACTION * prob.size)
         for t in thresholds:
-            scores[t].setdefault(s.dataset, PooledScores()).add(prob > t, s.mask)
+            pred = remove_small_holes(prob > t, max_size=largest) if largest else prob > t
+            scores[t].setdefault(s.dataset, PooledScores()).add(pred, s.mask)
     net.train()
     return {t: {d: p.summary() for d, p in by.items()} for t, by in scores.items()}
 
@@ -150,7 +162,8 @@ def export_onnx(net: torch.nn.Module, path: Path, *, threshold: float, notes: st
                                         "logits": {2: "height", 3: "width"}})
     os.replace(tmp, path)
     sidecar = {"input_size": None, "mean": list(MEAN), "std": list(STD), "output": "logits",
-               "threshold": float(threshold), "notes": notes}
+               "threshold": float(threshold), "fill_holes_fraction": FILL_HOLES_FRACTION,
+               "notes": notes}
     side = path.with_suffix(".json")
     side.with_name(side.name + ".part").write_text(json.dumps(sidecar, indent=2) + "\n")
     os.replace(side.with_name(side.name + ".part"), side)
@@ -191,7 +204,7 @@ def train(data: Path, out: Path, config: TrainConfig = TrainConfig(), *, resume:
         train_set += sims * config.sim_repeat
     if config.sim_val_frames:
         val_set += pool.render_specimens(config.sim_val_frames, seed=config.seed + 1)
-    aug = pool.Augment(config.crop_px)
+    aug = pool.Augment(config.crop_px, edge_centred=config.edge_centred)
 
     net = CrackDeepLab()
     opt = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
@@ -269,9 +282,11 @@ def train(data: Path, out: Path, config: TrainConfig = TrainConfig(), *, resume:
     by_threshold = _validate(net, val_set, THRESHOLDS)
     threshold = max(THRESHOLDS, key=lambda t: _selection_f1(by_threshold[t]))
     metrics = by_threshold[threshold]
-    notes = (f"crackfill DeepLabV3+ crack segmenter, best of epoch {best['epoch']}, threshold "
+    notes = (f"crackfill DeepLabV3+ crack segmenter (crackfill train-segmentation, seed "
+             f"{config.seed}, {config.epochs} epochs), best of epoch {best['epoch']}, threshold "
              f"{threshold} chosen on the validation split; trained on DeepCrack, CrackForest "
-             f"and masonry photographs (non-commercial research only) plus simulator frames")
+             f"and masonry photographs plus simulator frames: non-commercial research and "
+             f"education only")
     export_onnx(net, out / "crack_seg.onnx", threshold=threshold, notes=notes)
     report = {"config": asdict(config), "parameters": count_parameters(net),
               "best_epoch": best["epoch"], "threshold": float(threshold),
