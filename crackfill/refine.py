@@ -360,13 +360,31 @@ def refine(route: Route, profiles: list[list[LaserProfile]], station: Station, *
                     f"neighbours disagree on the area ({neighbours[0] * 1e6:.1f} and "
                     f"{neighbours[1] * 1e6:.1f} mm^2): rescan this point")
             area[i] = mean
-        refined.append(RefinedStroke(points, stroke.points.copy(), smooth_normals(stroke.normals),
-                                     area, width, depth, ok, tuple(reasons), stroke.component))
+        lo, hi = _hook_free(points)
+        part = slice(lo, hi)
+        refined.append(RefinedStroke(points[part], stroke.points[part].copy(),
+                                     smooth_normals(stroke.normals[part]), area[part],
+                                     width[part], depth[part], ok[part], tuple(reasons[part]),
+                                     stroke.component))
     if not refined:
         raise CrackfillError(f"the laser confirmed none of the {len(route.strokes)} stroke(s): "
                              "no crack to fill (see the warnings); check the scan poses and "
                              "the laser, or the detection")
     return refined
+
+
+def _hook_free(points: np.ndarray) -> tuple[int, int]:
+    """The slice ``[lo, hi)`` of a refined stroke without end hooks: an end point from which
+    the path turns back by more than 90 deg at the next point. Near a groove's square end the
+    RGB-D skeleton can curl into a corner, and the laser line there measures the groove a few
+    mm back along it (S-curve: 2.9 mm off the centreline, then the tip, then back)."""
+    lo, hi = 0, len(points)
+    while hi - lo >= 3 and np.dot(points[lo + 1] - points[lo], points[lo + 2] - points[lo + 1]) < 0:
+        lo += 1
+    while hi - lo >= 3 and np.dot(points[hi - 1] - points[hi - 2],
+                                  points[hi - 2] - points[hi - 3]) < 0:
+        hi -= 1
+    return lo, hi
 
 
 class RefineWarning(CrackfillWarning):

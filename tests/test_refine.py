@@ -135,3 +135,13 @@ def test_smooth_normals_removes_a_spike_and_keeps_a_bend():
     np.testing.assert_allclose(out[:5], up[:5], atol=1e-12)
     np.testing.assert_allclose(out[7:], bend[7:], atol=1e-12)
     np.testing.assert_allclose(np.linalg.norm(out, axis=1), 1.0)
+
+
+def test_an_end_point_from_which_the_path_turns_back_is_dropped():
+    from crackfill.refine import _hook_free
+
+    line = np.c_[np.linspace(0, 0.04, 9), np.zeros(9), np.zeros(9)]
+    assert _hook_free(line) == (0, 9)
+    hooked = np.vstack([[0.008, 0.003, 0.0], line])        # 8 mm in, then back to x = 0
+    assert _hook_free(hooked) == (1, 10)
+    assert _hook_free(np.vstack([line, [0.032, 0.003, 0.0]])) == (0, 9)
