@@ -91,6 +91,59 @@ def _mesh(quick: bool) -> dict:
     return bench_specimen_mesh(repeats=1 if quick else 3)
 
 
+def bench_segment(repeats: int = 5) -> dict:
+    """Seconds to segment one 1920x1080 frame with the shipped model, by each ONNX runtime.
+
+    The frame is the default station's simulated capture. ``opencv_s`` is
+    :func:`crackfill.detect.segment` as shipped (OpenCV's dnn); ``onnxruntime_s`` runs the
+    same file, input and post-processing with onnxruntime when it is installed (it is not a
+    dependency: this measurement is why). Best and mean of ``repeats`` runs after one warm-up.
+    """
+    import numpy as np
+
+    from crackfill import detect
+    from crackfill.detect import _onnx
+    from crackfill.pipeline import capture_pose
+    from crackfill.sim.station import SimStation
+    from crackfill.station import load_station
+
+    station = load_station()
+    rgb = SimStation(station, rng=np.random.default_rng(0)).capture(capture_pose(station)).rgb
+    path = detect.shipped_model_path()
+
+    def timed(run) -> tuple[float, float]:
+        run()
+        times = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            run()
+            times.append(time.perf_counter() - start)
+        return min(times), sum(times) / len(times)
+
+    best, mean = timed(lambda: detect.segment(rgb, backend="model"))
+    figures = {"frame": f"{rgb.shape[1]}x{rgb.shape[0]}", "opencv_s": best, "opencv_mean_s": mean}
+    try:
+        import onnxruntime
+    except ImportError:
+        figures["onnxruntime_s"] = "not installed"
+        return figures
+    options = onnxruntime.SessionOptions()
+    session = onnxruntime.InferenceSession(str(path), options,
+                                           providers=["CPUExecutionProvider"])
+    settings = _onnx.load_sidecar(path)
+    name = session.get_inputs()[0].name
+
+    def run_ort():
+        blob, (ih, iw) = _onnx.prepare(rgb, settings)
+        out = session.run(None, {name: blob})[0]
+        return _onnx.crack_prob(out, settings, path)[:ih, :iw] > settings["threshold"]
+
+    best, mean = timed(run_ort)
+    figures |= {"onnxruntime_s": best, "onnxruntime_mean_s": mean,
+                "onnxruntime_version": onnxruntime.__version__}
+    return figures
+
+
 def bench_compile(n_points: int = 5000, repeats: int = 3) -> dict:
     """Seconds to compile a one-stroke plan of ``n_points`` waypoints into URScript.
 
@@ -154,6 +207,8 @@ def _urscript_check(quick: bool) -> dict:
 BENCHES = {
     "kinematics": ("UR10e FK / IK per call", lambda quick: bench_kinematics(200 if quick else 2000)),
     "camera": ("simulated 1920x1080 RGB-D frame (target <= 1 s)", _camera),
+    "segment": ("shipped segmentation model on a 1920x1080 frame (target <= 0.5 s)",
+                lambda quick: bench_segment(2 if quick else 5)),
     "laser": ("simulated 1024-point laser profile (target <= 2 ms)", _laser),
     "deposit": ("deposition of one 160 mm pass", _deposit),
     "mesh": ("specimen STL mesh", _mesh),

@@ -9,12 +9,13 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from collections.abc import Sequence
 
 import numpy as np
 
 from crackfill import __version__
-from crackfill.errors import CrackfillError
+from crackfill.errors import CrackfillError, CrackfillWarning
 
 __all__ = ["main", "build_parser"]
 
@@ -369,10 +370,8 @@ def _plan_station(name: str | None, made_on: str, waypoints: str):
 
 
 def _plan(args: argparse.Namespace) -> int:
-    import warnings
-
     from crackfill.calibrate import ExtrusionModel
-    from crackfill.plan import PlanWarning, describe, plan
+    from crackfill.plan import describe, plan
     from crackfill.refine import load_waypoints
 
     strokes, made_on = load_waypoints(args.waypoints)
@@ -393,16 +392,7 @@ def _plan(args: argparse.Namespace) -> int:
         except ValueError:
             raise CrackfillError(f"--cracks {args.cracks!r}: give crack ids separated by commas "
                                  "(e.g. --cracks 1,3)") from None
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", PlanWarning)
-        result = plan(strokes, model, station, speed=speed, cracks=cracks,
-                      overfill=args.overfill)
-    for warning in caught:
-        if issubclass(warning.category, PlanWarning):
-            print(f"crackfill: warning: {warning.message}", file=sys.stderr)
-        else:
-            warnings.warn_explicit(warning.message, warning.category, warning.filename,
-                                   warning.lineno)
+    result = plan(strokes, model, station, speed=speed, cracks=cracks, overfill=args.overfill)
     path = result.save(args.output)
     print(describe(result))
     print(f"wrote {path}")
@@ -681,11 +671,14 @@ def _train_segmentation(args: argparse.Namespace) -> int:
                                  f"got {getattr(args, name)}")
     if args.sim_frames < 0:
         raise CrackfillError(f"--sim-frames must be 0 or more, got {args.sim_frames}")
+    if not 0.0 <= args.edge_centred <= 0.3:
+        raise CrackfillError(f"--edge-centred must be between 0 and 0.3 (a share of the "
+                             f"crops), got {args.edge_centred}")
     if args.sim_repeat < 1:
         raise CrackfillError(f"--sim-repeat must be 1 or more, got {args.sim_repeat}")
     config = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, crop_px=args.crop_px,
                          lr=args.lr, seed=args.seed, sim_frames=args.sim_frames,
-                         sim_repeat=args.sim_repeat)
+                         sim_repeat=args.sim_repeat, edge_centred=args.edge_centred)
     train(Path(args.data), Path(args.out), config, resume=args.resume,
           init=None if args.init is None else Path(args.init),
           log=lambda line: print(line, flush=True))
@@ -749,6 +742,9 @@ def _add_segmentation_commands(sub) -> None:
                            help="simulator frames per shipped specimen (default 4; 0: none)")
     train_cmd.add_argument("--sim-repeat", type=int, default=3,
                            help="crops of each simulator frame per epoch (default 3)")
+    train_cmd.add_argument("--edge-centred", type=float, default=0.0, metavar="SHARE",
+                           help="share of crops centred on edges that are no crack (hard "
+                           "negatives: block outlines; default 0, at most 0.3)")
     train_cmd.add_argument("--lr", type=float, default=3e-3,
                            help="peak learning rate (default 3e-3)")
     train_cmd.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
@@ -1191,11 +1187,22 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None):
+    """A crackfill warning as one line on stderr; any other the usual way."""
+    if issubclass(category, CrackfillWarning):
+        print(f"crackfill: warning: {message}", file=sys.stderr, flush=True)
+    else:
+        sys.stderr.write(warnings.formatwarning(message, category, filename, lineno, line))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return args.func(args)
+        with warnings.catch_warnings():   # restores showwarning and the filters on exit
+            warnings.simplefilter("always", CrackfillWarning)
+            warnings.showwarning = _show_warning
+            return args.func(args)
     except CrackfillError as exc:
         print(f"crackfill: error: {exc}", file=sys.stderr)
         return 1

@@ -5,6 +5,8 @@ the test predicts that error from the simulator's truth and checks the waypoints
 prediction, so a localisation bug cannot hide inside the expected offset.
 """
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -33,17 +35,38 @@ def seen_position(sim, station, T_base_flange, P_base):
 
 @pytest.fixture(scope="module", params=SPECIMENS)
 def detected(request):
-    station = load_station(specimen=request.param)
+    """The detection of a specimen, its graph cut down to the components on the true crack.
+
+    The shipped model marks the thin dark side face along a block's edge as a hairline crack
+    in some frames (the vertical specimen's); the laser finds no crack there and the stroke is
+    left out (test_laser_stage). Such a component must stay short and thin, and off the crack.
+    """
+    name = request.param
+    station = load_station(specimen=name)
     sim = SimStation(station, rng=np.random.default_rng(11))
     T_base_flange = capture_pose(station)
     found = find_cracks(sim.capture(T_base_flange), station)
-    return request.param, station, sim, T_base_flange, found
+    truth = np.concatenate([seen_position(sim, station, T_base_flange,
+                                          sim.truth_centerline(c, 0.002))
+                            for c in range(sim.specimen.n_cracks)])
+    on_crack = []
+    for c in found.graph.components():
+        P = np.concatenate([found.graph.branches[i].path for i in c.branches])
+        gap = np.min(np.linalg.norm(P[:, None, :2] - truth[None, :, :2], axis=2), axis=1)
+        if np.median(gap) < 5e-3:
+            on_crack.append(c.id)
+        else:
+            assert c.length < 0.03 and c.mean_width < 1e-3, (
+                f"{name}: a false crack {c.length * 1e3:.0f} mm long, "
+                f"{c.mean_width * 1e3:.1f} mm wide")
+    found = dataclasses.replace(found, graph=found.graph.select(on_crack))
+    return name, station, sim, T_base_flange, found
 
 
 def test_every_branch_is_found_and_covered(detected):
     name, station, sim, T_base_flange, found = detected
     graph = found.graph
-    assert graph.n_components == 1, f"{name}: {graph.n_components} components"
+    assert graph.n_components == 1, f"{name}: {graph.n_components} components on the crack"
     assert len(graph.branches) == BRANCHES.get(name, 1)
     waypoints = np.concatenate([b.path for b in graph.branches])
     for crack in range(sim.specimen.n_cracks):

@@ -24,6 +24,9 @@ SPECIMENS = sorted(p.stem for p in resources.specimens_dir().glob("*.toml"))
 CRACKS = Path(__file__).resolve().parents[2] / "shared" / "data" / "cracks"
 # spread over the DeepCrack pool (sorted stems 0, 60, 120, 180, 240), one hard one included
 PHOTOS = ("11111", "11151", "11180", "7Q3A9060-1", "IMG14-3")
+# F1 (2 px) floors of the shipped model on the first four validation photographs (sorted
+# stems) of a dataset. Measured with the shipped file: DeepCrack 0.919, CrackForest 0.905.
+SHIPPED_FLOOR = {"deepcrack": 0.85, "cfd": 0.80}
 
 
 def _view(name: str):
@@ -47,7 +50,7 @@ def views():
     def view(name: str):
         if name not in cache:
             rgb, truth = _view(name)
-            cache[name] = rgb, truth, segment(rgb)
+            cache[name] = rgb, truth, segment(rgb, backend="classical")
         return cache[name]
 
     return view
@@ -217,6 +220,20 @@ def test_onnx_runs_the_model_with_its_sidecar(tmp_path, odd_image):
     np.testing.assert_array_equal(override.mask, override.prob > 0.2)
 
 
+def test_onnx_fills_small_holes_only(tmp_path):
+    # crack where red is 0: a ring enclosing 1 px, and one enclosing 25 x 25 = 625 px; the
+    # holes filled are those of at most 2 % of the 6000 px (120 px)
+    rgb = np.full((60, 100, 3), 255, np.uint8)
+    rgb[5:10, 5:10, 0] = 0
+    rgb[7, 7, 0] = 255                                   # a 1-px hole
+    rgb[20:50, 40:70, 0] = 0
+    rgb[22:47, 42:67, 0] = 255                           # a 625-px hole
+    path = _write_model(tmp_path, [[-10.0, 0.0, 0.0]], [5.0], {"fill_holes_fraction": 0.02})
+    mask = segment(rgb, backend="onnx", model=path).mask
+    assert mask[7, 7] and not mask[30, 50]
+    assert mask.sum() == 25 + (30 * 30 - 625)
+
+
 def test_onnx_defaults_without_sidecar_and_two_channel_softmax(tmp_path, odd_image):
     # channels (background, crack): crack logit - background logit = 4 * (0.5 - G)
     path = _write_model(tmp_path, [[0.0, 2.0, 0.0], [0.0, -2.0, 0.0]], [-1.0, 1.0])
@@ -303,6 +320,7 @@ def test_onnx_output_with_three_channels(tmp_path, odd_image):
     ({"std": [1.0, 0.0, 1.0]}, "std"),
     ({"input_size": [32]}, "input_size"),
     ({"treshold": 0.5}, "treshold"),
+    ({"fill_holes_fraction": 1.5}, "fill_holes_fraction"),
 ])
 def test_onnx_bad_sidecar_names_file_and_field(tmp_path, odd_image, sidecar, field):
     path = _write_model(tmp_path, [[1.0, 0.0, 0.0]], [0.0], sidecar)
@@ -323,7 +341,7 @@ def test_a_backend_whose_import_failed_raises_on_use(odd_image, monkeypatch, tmp
     monkeypatch.setattr(detect, "_onnx", missing)
     with pytest.raises(CrackfillError, match=r"backend 'onnx' is unavailable.*cv2 has no attr"):
         segment(odd_image, backend="onnx", model=tmp_path / "net.onnx")
-    assert segment(odd_image).backend == "classical"  # the other backends still work
+    assert segment(odd_image, backend="classical").backend == "classical"  # others still work
 
 
 # --- shipped model -------------------------------------------------------------------------
@@ -334,15 +352,61 @@ def test_shipped_model_path():
     assert path.parent == Path(detect.__file__).resolve().parent / "models"
 
 
-def test_model_backend_without_the_shipped_model(odd_image):
-    if shipped_model_path().is_file():
-        pytest.skip("the shipped model is installed")
+def test_model_backend_without_the_shipped_model(odd_image, monkeypatch):
+    monkeypatch.setattr(detect, "_SHIPPED_MODEL",
+                        Path(detect.__file__).resolve().parent / "models" / "gone.onnx")
     expected = ("the shipped segmentation model is not installed "
-                "(crackfill/detect/models/crack_seg.onnx); use backend 'classical' or give an "
+                "(crackfill/detect/models/gone.onnx); use backend 'classical' or give an "
                 "ONNX model with backend 'onnx'")
     with pytest.raises(CrackfillError) as info:
         segment(odd_image, backend="model")
     assert str(info.value) == expected
+
+
+def test_the_model_is_shipped_and_is_the_default(odd_image):
+    path = shipped_model_path()
+    assert path.is_file() and path.stat().st_size < 20 * 2**20
+    settings = json.loads(path.with_suffix(".json").read_text())
+    assert 0.0 < settings["threshold"] < 1.0 and "non-commercial" in settings["notes"]
+    assert detect.DEFAULT_BACKEND == "model"
+    assert segment(odd_image).backend == "model"
+
+
+def _pool_pair(dataset: str, stem: str):
+    folder = CRACKS / dataset
+    image = next((folder / "images").glob(f"{stem}.*"))
+    rgb = cv2.cvtColor(cv2.imread(str(image), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+    return rgb, cv2.imread(str(folder / "masks" / f"{stem}.png"), cv2.IMREAD_GRAYSCALE) > 0
+
+
+@pytest.mark.skipif(not (CRACKS / "deepcrack").is_dir(),
+                    reason=f"the crack photograph pool {CRACKS} is not here")
+@pytest.mark.parametrize("dataset, floor", [("deepcrack", SHIPPED_FLOOR["deepcrack"]),
+                                            ("cfd", SHIPPED_FLOOR["cfd"])])
+def test_shipped_model_on_validation_photographs(dataset, floor):
+    from crackfill.detect.evaluate import PooledScores
+    from crackfill.segmodel.data import is_validation, photograph_of
+
+    stems = sorted(p.stem for p in (CRACKS / dataset / "images").iterdir()
+                   if is_validation(dataset, photograph_of(dataset, p.stem)))[:4]
+    scores = PooledScores()
+    for stem in stems:
+        rgb, truth = _pool_pair(dataset, stem)
+        scores.add(segment(rgb).mask, truth)
+    assert scores.summary()["f1_tol2"] >= floor, (stems, scores.summary())
+
+
+def test_shipped_model_finds_the_default_stations_crack():
+    from crackfill.detect.evaluate import centreline_coverage
+    from crackfill.pipeline import capture_pose
+
+    station = load_station()
+    sim = SimStation(station, rng=np.random.default_rng(0))
+    T = capture_pose(station)
+    rgb, truth = sim.capture(T).rgb, sim.truth_mask(T)
+    mask = segment(rgb).mask
+    assert centreline_coverage(mask, truth) >= 0.95
+    assert f1_scores(mask, truth)["precision_tol"] >= 0.9     # nothing much beside it
 
 
 def test_model_backend_runs_the_shipped_file(tmp_path, odd_image, monkeypatch):

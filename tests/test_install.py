@@ -38,6 +38,8 @@ def test_wheel_ships_templates_stations_and_specimens(wheel):
     templates = {f"crackfill/_data/urscript_templates/{p.relative_to(REPO / 'urscript_templates')}"
                  for p in (REPO / "urscript_templates").rglob("*") if p.is_file()}
     assert templates and templates <= names
+    assert {"crackfill/detect/models/crack_seg.onnx", "crackfill/detect/models/crack_seg.json"} \
+        <= names
 
 
 def test_fresh_venv_install_runs_from_any_directory(wheel, tmp_path):

@@ -2,7 +2,8 @@
 
 Each action runs as RoboDK runs it: its own process, ROBODK_API_PORT set, the real
 ``robodk.robolink`` client talking to tests/robodk_standin.py over loopback. The camera runs
-at half the station's resolution and the laser with 128 rays per profile to keep this fast.
+at the station's resolution (the shipped segmentation model is trained at that scale) and the
+laser with 128 rays per profile to keep this fast.
 """
 
 from __future__ import annotations
@@ -121,7 +122,7 @@ def cell(tmp_path_factory):
                            source="test model").save(tmp / "model.json")
     with StandIn(station) as standin:
         out = ok(run_action("Settings", standin.port, f"work_dir={tmp / 'work'}",
-                            "camera_scale=0.5", "laser_points=128", "passes=1",
+                            "camera_scale=1", "laser_points=128", "passes=1",
                             f"model={model}"))
         assert "saved" in out
         yield {"standin": standin, "station": station, "work": tmp / "work"}
@@ -139,7 +140,7 @@ def base_m(standin):
 
 def test_settings_are_json_in_the_station(cell):
     settings = json.loads(cell["standin"].params[SETTINGS])
-    assert settings["camera_scale"] == 0.5
+    assert settings["camera_scale"] == 1.0
     assert settings["laser_points"] == 128
     assert settings["passes"] == 1
     shown = ok(run_action("Settings", cell["standin"].port, "--show"))
@@ -171,7 +172,7 @@ def test_set_up_station(cell):
     assert standin.robot.data["tool"] == nozzle.id
     (camera,) = standin.named("Crack Repair RGB-D", CAMERA)
     params = camera.data["params"]
-    assert "DEPTH" in params.split() and "SNAPSHOT=960x540" in params
+    assert "DEPTH" in params.split() and "SNAPSHOT=1920x1080" in params
     fov = float(params.split("FOV=")[1].split()[0])
     np.testing.assert_allclose(540 / 2 / np.tan(np.radians(fov) / 2), station.camera.fy / 2,
                                rtol=1e-6)

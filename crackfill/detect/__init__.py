@@ -2,15 +2,17 @@
 
 One function, :func:`segment`, gives a :class:`CrackMask` whatever the backend:
 
-``"classical"`` (default)
+``"model"`` (default, :data:`DEFAULT_BACKEND`)
+    The shipped network :func:`shipped_model_path`: crackfill's DeepLabV3+ trained on crack
+    photographs and simulator frames (``crackfill train-segmentation``; model card in the
+    README), run as ``"onnx"``.
+``"classical"``
     No model: relative black-hat contrast, hysteresis and a shape filter (see
     :mod:`crackfill.detect._classical`). Made for high-contrast specimens and photographs of
     dark cracks on a lighter surface.
 ``"onnx"``
     A user's ONNX network (``model="path/to/net.onnx"``) run by OpenCV's dnn module, described
     by an optional sidecar ``net.json`` (see :mod:`crackfill.detect._onnx`).
-``"model"``
-    The shipped network :func:`shipped_model_path`, run as ``"onnx"``.
 
 As in trimesh, a backend whose import failed (an OpenCV without dnn, say) does not break the
 package: the failure is kept and raised, as a CrackfillError naming the backend, when it is
@@ -25,7 +27,7 @@ Examples
 >>> from crackfill.detect import segment, f1_scores
 >>> rgb = np.full((120, 160, 3), 200, np.uint8)
 >>> rgb[58:63, 20:140] = 90                       # a dark line, 5 px wide
->>> result = segment(rgb)
+>>> result = segment(rgb, backend="classical")
 >>> result.mask.shape, result.backend
 ((120, 160), 'classical')
 >>> truth = np.zeros((120, 160), bool); truth[58:63, 20:140] = True
@@ -44,10 +46,13 @@ from scipy import ndimage as ndi
 
 from crackfill.errors import CrackfillError
 
-__all__ = ["BACKENDS", "CrackMask", "segment", "shipped_model_path", "f1_scores"]
+__all__ = ["BACKENDS", "DEFAULT_BACKEND", "CrackMask", "segment", "shipped_model_path",
+           "f1_scores"]
 
 BACKENDS = ("classical", "model", "onnx")
 """Names accepted by ``segment(backend=...)``."""
+DEFAULT_BACKEND = "model"
+"""The backend used when none is named (the pipeline, ``crackfill detect`` and ``run``)."""
 
 _PACKAGE_ROOT = Path(__file__).resolve().parents[2]
 _SHIPPED_MODEL = Path(__file__).resolve().parent / "models" / "crack_seg.onnx"
@@ -156,7 +161,7 @@ def _check_threshold(threshold) -> float | None:
     return float(threshold)
 
 
-def segment(rgb: np.ndarray, *, backend: str = "classical",
+def segment(rgb: np.ndarray, *, backend: str = DEFAULT_BACKEND,
             model: str | os.PathLike | None = None,
             threshold: float | None = None) -> CrackMask:
     """Segment the cracks of an RGB image.

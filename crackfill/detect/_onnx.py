@@ -15,11 +15,11 @@ by ``(x - mean) / std``, and giving one map of crack scores: ``(1, 1, h, w)`` (c
     ``"probabilities"`` (used as they are).
 ``threshold``
     crack where ``prob > threshold``; default 0.5 (``segment(threshold=...)`` overrides it).
-``fill_holes_px``
-    holes in the mask (background enclosed by crack) of at most this many pixels become
-    crack; default 0 (none). A wide groove's flat floor can dip under the threshold in
-    patches, and each such hole would put a loop in the centreline; the space a real crack
-    network encloses is far larger.
+``fill_holes_fraction``
+    holes in the mask (background enclosed by crack) of at most this share of the image's
+    pixels become crack; default 0 (none). A wide groove's flat floor can dip under the
+    threshold in patches, and each such hole would put a loop in the centreline; the space a
+    real crack network encloses is larger.
 ``notes``
     free text, ignored.
 """
@@ -50,7 +50,7 @@ DEFAULTS = {
     "std": [1.0, 1.0, 1.0],
     "output": "logits",
     "threshold": 0.5,
-    "fill_holes_px": 0,
+    "fill_holes_fraction": 0.0,
     "notes": "",
 }
 OUTPUTS = ("logits", "probabilities")
@@ -112,9 +112,10 @@ def load_sidecar(model: Path) -> dict:
     if not isinstance(th, (int, float)) or isinstance(th, bool) or not 0.0 < th < 1.0:
         _fail(path, "threshold", th, "a number between 0 and 1 (exclusive)")
     settings["threshold"] = float(th)
-    holes = settings["fill_holes_px"]
-    if not isinstance(holes, int) or isinstance(holes, bool) or holes < 0:
-        _fail(path, "fill_holes_px", holes, "a whole number of pixels >= 0")
+    holes = settings["fill_holes_fraction"]
+    if not isinstance(holes, (int, float)) or isinstance(holes, bool) or not 0.0 <= holes < 1.0:
+        _fail(path, "fill_holes_fraction", holes, "a share of the image's pixels in [0, 1)")
+    settings["fill_holes_fraction"] = float(holes)
     return settings
 
 
@@ -207,6 +208,7 @@ def segment(rgb: np.ndarray, model: Path,
         prob = cv2.resize(prob, (w, h), interpolation=cv2.INTER_LINEAR)
     prob = np.clip(prob, 0.0, 1.0).astype(np.float32)
     mask = prob > threshold
-    if settings["fill_holes_px"]:
-        mask = remove_small_holes(mask, max_size=settings["fill_holes_px"])
+    largest = int(settings["fill_holes_fraction"] * h * w)
+    if largest:
+        mask = remove_small_holes(mask, max_size=largest)
     return prob, mask, threshold
