@@ -31,11 +31,16 @@ def _write_pair(images, masks, stem, pred, true):
     cv2.imwrite(str(masks / f"{stem}.png"), true.astype(np.uint8) * 255)
 
 
-@pytest.fixture
-def folders(tmp_path):
-    images, masks = tmp_path / "set" / "images", tmp_path / "set" / "masks"
+def _image_and_mask_folders(dataset_dir):
+    images, masks = dataset_dir / "images", dataset_dir / "masks"
     images.mkdir(parents=True)
     masks.mkdir(parents=True)
+    return images, masks
+
+
+@pytest.fixture
+def folders(tmp_path):
+    images, masks = _image_and_mask_folders(tmp_path / "set")
     # image a: truth a 10-px line on row 20; the prediction is the same line one row lower
     true_a = np.zeros((40, 64), bool)
     true_a[20, 10:20] = True
@@ -113,9 +118,7 @@ def test_mask_of_another_size_is_named(folders):
 def test_split_keeps_the_photographs_of_one_split(tmp_path):
     from crackfill.segmodel.data import is_validation, photograph_of
 
-    images, masks = tmp_path / "deepcrack" / "images", tmp_path / "deepcrack" / "masks"
-    images.mkdir(parents=True)
-    masks.mkdir(parents=True)
+    images, masks = _image_and_mask_folders(tmp_path / "deepcrack")
     mask = np.zeros((32, 32), bool)
     mask[10, 5:25] = True
     stems = [f"{p}-{k}" for p in range(20) for k in (1, 2)]
