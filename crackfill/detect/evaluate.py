@@ -18,17 +18,15 @@ from pathlib import Path
 import numpy as np
 from scipy import ndimage as ndi
 
+from crackfill.detect import _f1, f1_scores, segment
 from crackfill.errors import CrackfillError
 
-__all__ = ["TOLERANCE_PX", "PooledScores", "pair_files", "evaluate_folder", "centreline_coverage"]
+__all__ = ["TOLERANCE_PX", "IMAGE_SUFFIXES", "PooledScores", "read_rgb", "read_mask", "pair_files",
+           "evaluate_folder", "centreline_coverage"]
 
 TOLERANCE_PX = 2.0
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff")
-
-
-def _f1(p: float, r: float) -> float:
-    return 2.0 * p * r / (p + r) if p + r > 0 else 0.0
 
 
 @dataclass
@@ -109,13 +107,28 @@ def pair_files(images_dir: Path, masks_dir: Path) -> list[tuple[Path, Path]]:
     return [(images[s], masks[s]) for s in sorted(images)]
 
 
-def _read(path: Path, flag: int) -> np.ndarray:
+def read_rgb(path: Path) -> np.ndarray:
+    """An image file as (H, W, 3) uint8 RGB."""
     import cv2
 
-    img = cv2.imread(str(path), flag)
-    if img is None:
+    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if bgr is None:
         raise CrackfillError(f"{path}: cannot read it as an image")
-    return img
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def read_mask(path: Path, image: Path, shape: tuple[int, int]) -> np.ndarray:
+    """A mask file (nonzero = crack) as (H, W) bool; it must have its image's ``shape``."""
+    import cv2
+
+    raw = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if raw is None:
+        raise CrackfillError(f"{path}: cannot read it as a mask image")
+    if raw.shape != tuple(shape):
+        raise CrackfillError(f"{path}: the mask is {raw.shape[1]}x{raw.shape[0]} but "
+                             f"{Path(image).name} is {shape[1]}x{shape[0]}; a mask must match "
+                             f"its image")
+    return raw > 0
 
 
 def evaluate_folder(images_dir: Path, masks_dir: Path, *, backend: str = "model",
@@ -132,10 +145,6 @@ def evaluate_folder(images_dir: Path, masks_dir: Path, *, backend: str = "model"
     :func:`crackfill.detect.segment` on the decoded image (the first call, which loads the
     model, is run once beforehand and not counted).
     """
-    import cv2
-
-    from crackfill.detect import f1_scores, segment
-
     pairs = pair_files(images_dir, masks_dir)
     if split is not None:
         from crackfill.segmodel.data import is_validation, photograph_of
@@ -150,11 +159,8 @@ def evaluate_folder(images_dir: Path, masks_dir: Path, *, backend: str = "model"
                                  f"{split} split")
     scores, rows, kept = PooledScores(), [], []
     for k, (image_path, mask_path) in enumerate(pairs):
-        rgb = cv2.cvtColor(_read(image_path, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
-        true = _read(mask_path, cv2.IMREAD_GRAYSCALE) > 0
-        if true.shape != rgb.shape[:2]:
-            raise CrackfillError(f"{mask_path}: the mask is {true.shape[1]}x{true.shape[0]} "
-                                 f"but {image_path.name} is {rgb.shape[1]}x{rgb.shape[0]}")
+        rgb = read_rgb(image_path)
+        true = read_mask(mask_path, image_path, rgb.shape[:2])
         if k == 0:
             segment(rgb, backend=backend, model=model, threshold=threshold)  # load, warm up
         t = time.perf_counter()

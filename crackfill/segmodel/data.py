@@ -27,13 +27,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from crackfill.detect.evaluate import IMAGE_SUFFIXES, read_mask, read_rgb
 from crackfill.errors import CrackfillError
 
 __all__ = ["VAL_FRACTION", "Sample", "photograph_of", "is_validation", "load_pool",
            "render_specimens", "Augment"]
 
 VAL_FRACTION = 0.2
-IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
 
 
 @dataclass
@@ -62,23 +62,6 @@ def is_validation(dataset: str, photograph: str, fraction: float = VAL_FRACTION)
     return int.from_bytes(digest[:8], "big") < fraction * 2.0 ** 64
 
 
-def read_rgb(path: Path) -> np.ndarray:
-    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise CrackfillError(f"{path}: cannot read it as an image")
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-
-
-def read_mask(path: Path, shape: tuple[int, int]) -> np.ndarray:
-    raw = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-    if raw is None:
-        raise CrackfillError(f"{path}: cannot read it as a mask image")
-    if raw.shape != shape:
-        raise CrackfillError(f"{path}: the mask is {raw.shape[1]}x{raw.shape[0]} but its image "
-                             f"is {shape[1]}x{shape[0]}; a mask must match its image")
-    return raw > 0
-
-
 def load_pool(data: Path, *, split: str | None = None) -> list[Sample]:
     """Every image/mask pair under ``data/<dataset>/{images,masks}``.
 
@@ -104,7 +87,7 @@ def load_pool(data: Path, *, split: str | None = None) -> list[Sample]:
                 raise CrackfillError(f"{image}: no mask {mask_path}; every image needs a mask "
                                      f"of the same stem")
             rgb = read_rgb(image)
-            samples.append(Sample(rgb, read_mask(mask_path, rgb.shape[:2]), dataset,
+            samples.append(Sample(rgb, read_mask(mask_path, image, rgb.shape[:2]), dataset,
                                   image.stem, photo))
     return samples
 
