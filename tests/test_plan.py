@@ -449,29 +449,35 @@ def test_the_compiled_program_runs_as_long_as_the_plan_says():
     assert len(on) == len(result.strokes)
 
 
-def test_the_planned_program_fills_the_simulated_groove():
+def _deposit_plan(result, station, specimen):
+    """Run a plan's program and lay its paste on the specimen (no run-to-run flow scatter)."""
     from crackfill.sim.deposition import deposit
-    from crackfill.sim.station import station_specimen
     from crackfill.trajectory import Trajectory
 
-    specimen = station_specimen(STATION)
-    T = STATION.specimen.T_base_specimen
-    P = CENTRE + specimen.centerline(0, 0.005) * [1, 1, 0]
-    area = np.array([float(specimen.area(0, s)) for s in np.linspace(0, specimen.length(0),
-                                                                       len(P))])
-    result = plan([refined(P, area)], MODEL, STATION)
-    motion = run_motion(plan_items(result), q_start=result.q_home, dh=STATION.robot.dh,
+    motion = run_motion(plan_items(result), q_start=result.q_home, dh=station.robot.dh,
                         T_flange_tcp=result.T_flange_tcp)
     sw = [(t, e.value[1]) for t, e in motion.events if e.name == EXTRUDER_EVENT]
     traj = Trajectory(motion.t, motion.P_base_tcp, np.array([t for t, _ in sw]),
                       np.array([b for _, b in sw]))
-    hf = specimen.heightfield()
-    extruder = dataclasses.replace(STATION.extruder, flow_cv=0.0)
-    dep = deposit(specimen, hf, traj, T_base_specimen=T, extruder=extruder,
-                  nozzle_diameter=STATION.tool.nozzle_diameter, rng=np.random.default_rng(0))
+    extruder = dataclasses.replace(station.extruder, flow_cv=0.0)
+    return deposit(specimen, specimen.heightfield(), traj,
+                   T_base_specimen=station.specimen.T_base_specimen, extruder=extruder,
+                   nozzle_diameter=station.tool.nozzle_diameter, rng=np.random.default_rng(0))
+
+
+def test_the_planned_program_fills_the_simulated_groove():
+    from crackfill.sim.station import station_specimen
+
+    specimen = station_specimen(STATION)
+    P = CENTRE + specimen.centerline(0, 0.005) * [1, 1, 0]
+    area = np.array([float(specimen.area(0, s)) for s in np.linspace(0, specimen.length(0),
+                                                                       len(P))])
+    result = plan([refined(P, area)], MODEL, STATION)
+    dep = _deposit_plan(result, STATION, specimen)
+    hf = dep.heightfield
     assert dep.deposited_volume == pytest.approx(result.volume, rel=1e-6)
-    cells = dep.heightfield.crack == 0
-    s, fill = dep.heightfield.s[cells], dep.heightfield.fill[cells]
+    cells = hf.crack == 0
+    s, fill = hf.s[cells], hf.fill[cells]
     edges = np.arange(0.0, specimen.length(0) + 1e-9, 0.01)
     held = np.bincount(np.digitize(s, edges) - 1, fill * hf.cell ** 2)[:len(edges) - 1]
     ratio = held / (float(specimen.area(0, 0.08)) * 0.01)
@@ -479,9 +485,7 @@ def test_the_planned_program_fills_the_simulated_groove():
 
 
 def test_the_ends_of_a_stroke_fill_the_simulated_groove_flush():
-    from crackfill.sim.deposition import deposit
     from crackfill.sim.station import station_specimen
-    from crackfill.trajectory import Trajectory
 
     station = with_plan(first_dwell_extra=0.0)
     specimen = station_specimen(station)
@@ -490,15 +494,7 @@ def test_the_ends_of_a_stroke_fill_the_simulated_groove_flush():
                                   np.zeros_like(along), np.zeros_like(along)])
     area = np.array([float(specimen.area(0, x)) for x in along])
     result = plan([refined(P, area)], MODEL, station)
-    motion = run_motion(plan_items(result), q_start=result.q_home, dh=station.robot.dh,
-                        T_flange_tcp=result.T_flange_tcp)
-    sw = [(t, e.value[1]) for t, e in motion.events if e.name == EXTRUDER_EVENT]
-    traj = Trajectory(motion.t, motion.P_base_tcp, np.array([t for t, _ in sw]),
-                      np.array([b for _, b in sw]))
-    extruder = dataclasses.replace(station.extruder, flow_cv=0.0)
-    dep = deposit(specimen, specimen.heightfield(), traj,
-                  T_base_specimen=station.specimen.T_base_specimen, extruder=extruder,
-                  nozzle_diameter=station.tool.nozzle_diameter, rng=np.random.default_rng(0))
+    dep = _deposit_plan(result, station, specimen)
     hf = dep.heightfield
     held = [hf.fill[(hf.crack == 0) & (np.abs(hf.s - x) < 0.25e-3)].sum() * hf.cell ** 2 / 0.5e-3
             for x in along]
