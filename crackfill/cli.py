@@ -33,6 +33,8 @@ examples:
   crackfill check fill.script                        check a URScript program
   crackfill simulate fill.script --out sim/          run it: cycle time, TCP trajectory
   crackfill bench                                    speed of the simulator and kinematics
+  crackfill eval-segmentation imgs/ masks/ --json eval.json   score the segmentation model
+  crackfill train-segmentation --data ../shared/data/cracks --out seg/   train it (train extra)
 
 Run 'crackfill COMMAND --help' for the inputs, outputs and an example of each command.
 """
@@ -728,7 +730,10 @@ def _add_segmentation_commands(sub) -> None:
         "Copy crack_seg.onnx and crack_seg.json to crackfill/detect/models/ to ship them.",
         epilog="examples:\n  crackfill train-segmentation --data ../shared/data/cracks --out seg/\n"
         "  crackfill train-segmentation --data ../shared/data/cracks --epochs 2 --out try/\n"
-        "  crackfill train-segmentation --data ../shared/data/cracks --out seg/ --resume",
+        "  crackfill train-segmentation --data ../shared/data/cracks --out seg/ --resume\n"
+        "  crackfill train-segmentation --data ../shared/data/cracks --init seg/best.pt \\\n"
+        "      --epochs 12 --lr 1e-3 --sim-frames 8 --sim-repeat 4 --edge-centred 0.2 "
+        "--out tuned/   (fine-tune)",
     )
     train_cmd.add_argument("--data", required=True, metavar="DIR",
                            help="pool of <dataset>/images and <dataset>/masks folders")
