@@ -62,7 +62,7 @@ import weakref
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import fftconvolve, lfilter
+from scipy.fft import irfftn, next_fast_len, rfftn
 
 from crackfill.errors import CrackfillError
 from crackfill.geometry import apply, check_transform, invert
@@ -166,9 +166,20 @@ def _wander(n: int, dt: float, cv: float, tau: float, rng: np.random.Generator) 
     unit Ornstein-Uhlenbeck process with correlation time ``tau``."""
     a = math.exp(-dt / tau)
     noise = rng.standard_normal(n)
-    x = lfilter([math.sqrt(1.0 - a * a)], [1.0, -a], noise[1:], zi=[a * noise[0]])[0]
-    x = np.concatenate([[noise[0]], x])
-    return np.clip(1.0 + cv * x, 0.0, None)
+    return np.clip(1.0 + cv * _ar1(noise, a), 0.0, None)
+
+
+def _ar1(noise: np.ndarray, a: float) -> np.ndarray:
+    """``x[0] = noise[0]``, ``x[k] = a x[k-1] + sqrt(1 - a^2) noise[k]``: the first-order
+    recursion scipy.signal.lfilter computes, in the same operations (the same bits), without
+    importing scipy.signal (half a second of every run's start)."""
+    if len(noise) == 0:
+        return np.zeros(0)
+    drive = (math.sqrt(1.0 - a * a) * noise[1:]).tolist()
+    x = [float(noise[0])]
+    for d in drive:                        # a loop in floats: ~0.2 us a step, 2 ms a second
+        x.append(a * x[-1] + d)
+    return np.array(x)
 
 
 def _disc_kernel(radius_cells: float, oversample: int = 8) -> np.ndarray:
@@ -183,6 +194,22 @@ def _disc_kernel(radius_cells: float, oversample: int = 8) -> np.ndarray:
     if cover.sum() == 0:                                   # a nozzle far below one cell
         cover[half, half] = 1.0
     return cover / cover.sum()
+
+
+def _convolve_full(image: np.ndarray, kernel: np.ndarray) -> np.ndarray:
+    """The full linear convolution of two real 2D arrays by FFT: what
+    ``scipy.signal.fftconvolve(image, kernel, mode="full")`` gives, to the bit (the same
+    transform lengths, :func:`scipy.fft.next_fast_len`, and the same scipy.fft calls), without
+    importing scipy.signal."""
+    shape = [a + b - 1 for a, b in zip(image.shape, kernel.shape)]
+    axes = [k for k in range(image.ndim) if image.shape[k] != 1 and kernel.shape[k] != 1]
+    if not axes:                           # a length-1 axis broadcasts: no transform there
+        return image * kernel
+    size = [next_fast_len(shape[k], True) for k in axes]
+    full = irfftn(rfftn(image, size, axes=axes) * rfftn(kernel, size, axes=axes), size,
+                  axes=axes)
+    # a C-ordered copy, as scipy's: numpy sums a strided view in another order
+    return full[tuple(slice(n) for n in shape)].copy()
 
 
 def _land(hf: Heightfield, x: np.ndarray, y: np.ndarray, dV: np.ndarray, radius: float):
@@ -212,7 +239,7 @@ def _land(hf: Heightfield, x: np.ndarray, y: np.ndarray, dV: np.ndarray, radius:
            + np.bincount(idx + 1, v * (1 - a) * b, minlength=size)
            + np.bincount(idx + w, v * a * (1 - b), minlength=size)
            + np.bincount(idx + w + 1, v * a * b, minlength=size)).reshape(h, w)
-    spread = fftconvolve(img, kernel, mode="full")        # origin (rlo - half, clo - half)
+    spread = _convolve_full(img, kernel)                   # origin (rlo - half, clo - half)
     spread[spread < _NOISE * spread.max()] = 0.0
     spread *= v.sum() / spread.sum()
     R0, C0 = rlo - half, clo - half
