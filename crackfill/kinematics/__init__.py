@@ -12,9 +12,9 @@ Everything is importable from ``crackfill.kinematics``; SI units (m, rad).
 """
 
 from crackfill.kinematics.arm import (DEFAULT_LIMITS, DH, JOINT_NAMES, UR10E_DH, JointLimits,
-                                      check_joint_limits, forward, forward_frames, inverse,
-                                      is_reachable, jacobian, solve, solve_first)
+                                      check_joint_limits, forward, forward_frames, jacobian)
 from crackfill.kinematics.batch import forward_many, jacobian_many
+from crackfill.kinematics.ik import inverse, is_reachable, solve, solve_first
 from crackfill.kinematics.track import JOINT_STEP_MAX, track_path
 
 __all__ = ["DEFAULT_LIMITS", "DH", "JOINT_NAMES", "UR10E_DH", "JointLimits",

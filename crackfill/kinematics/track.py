@@ -9,8 +9,9 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from crackfill.errors import CrackfillError
-from crackfill.kinematics.arm import JOINT_NAMES, solve
+from crackfill.kinematics.arm import JOINT_NAMES
 from crackfill.kinematics.batch import jacobian_many
+from crackfill.kinematics.ik import solve
 
 __all__ = ["JOINT_STEP_MAX", "track_path"]
 
