@@ -41,7 +41,7 @@ import numpy as np
 
 from crackfill.errors import CrackfillError
 from crackfill.fileio import write_atomic
-from crackfill.motion import Event, Move, Wait
+from crackfill.motion_items import Event, Move, Wait
 
 __all__ = ["PLAN_FORMAT", "PlanStroke", "FillPlan", "EXTRUDER_EVENT", "OVERFILL_TOL",
            "plan_items", "describe", "parse_speed"]

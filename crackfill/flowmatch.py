@@ -18,7 +18,8 @@ from crackfill.geometry import tool_orientations
 from crackfill.kinematics.track import track_path
 from crackfill.limits import (BLEND_FRACTION, MIN_SPACING, joint_speed_limit, limited_speeds,
                               min_blend, turn_angles)
-from crackfill.motion import Event, Move, run_motion
+from crackfill.motion import run_motion
+from crackfill.motion_items import Event, Move
 
 __all__ = ["PlanSettings", "stroke_path", "flow_matched",
            "SPLIT_CHANGE", "MIN_PIECE", "EVENT_TOL"]

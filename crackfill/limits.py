@@ -10,7 +10,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from crackfill.kinematics import jacobian_many
-from crackfill.motion import BLEND_CENTRIPETAL, Move
+from crackfill.motion_items import Move
+from crackfill.motion_paths import BLEND_CENTRIPETAL
 
 __all__ = ["MIN_SPACING", "BLEND_FRACTION", "BLEND_TURN_MAX", "BLEND_SPEED_MIN",
            "BLEND_DEVIATION_MAX", "JOINT_SPEED_MARGIN", "MOVEJ_TCP_MARGIN",

@@ -67,7 +67,7 @@ def _program(session, fill_plan, from_stroke: int = 1, first_dwell_extra: float 
     import numpy as np
     from robodk import robolink
 
-    from crackfill.motion import Event, Move, Wait
+    from crackfill.motion_items import Event, Move, Wait
     from crackfill.fillplan import EXTRUDER_EVENT, plan_items
     from crackfill.urscript.compiler import resume_stroke
 

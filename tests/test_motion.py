@@ -11,7 +11,8 @@ from scipy.spatial.transform import Rotation
 from crackfill import kinematics
 from crackfill.errors import CrackfillError
 from crackfill.kinematics import forward_many, jacobian_many
-from crackfill.motion import Event, Move, Wait, run_motion
+from crackfill.motion import run_motion
+from crackfill.motion_items import Event, Move, Wait
 from crackfill.station import load_station
 
 STATION = load_station()

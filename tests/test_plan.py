@@ -17,7 +17,8 @@ from crackfill.errors import CrackfillError
 from crackfill.extrusion import ExtrusionModel
 from crackfill.fillplan import EXTRUDER_EVENT, FillPlan, plan_items
 from crackfill.limits import BLEND_DEVIATION_MAX, BLEND_FRACTION, BLEND_TURN_MAX
-from crackfill.motion import Event, Move, Wait, run_motion
+from crackfill.motion import run_motion
+from crackfill.motion_items import Event, Move, Wait
 from crackfill.plan import PlanWarning, plan
 from crackfill.refine import RefinedStroke, save_waypoints
 from crackfill.station import load_station

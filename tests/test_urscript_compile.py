@@ -355,7 +355,7 @@ def test_the_compiled_program_runs_the_one_lowering_of_its_plan(builder):
     add-in previews (tests/test_robodk_plugin.py holds the add-in to plan_items). The script
     writes 6 decimals (m, m/s) and 5 (rad): targets and speeds agree to that."""
     from crackfill.fillplan import EXTRUDER_EVENT, plan_items
-    from crackfill.motion import Event, Move, Wait
+    from crackfill.motion_items import Event, Move, Wait
     from crackfill.urscript.interpret import run
 
     plan = _plan_for(builder)

@@ -7,7 +7,7 @@ import pytest
 
 from crackfill import geometry, kinematics
 from crackfill.cli import main
-from crackfill.motion import Event, Move, Wait
+from crackfill.motion_items import Event, Move, Wait
 from crackfill.station import load_station
 from crackfill.urscript.interpret import (
     Pose, ProgramError, TooLong, Unsupported, execute, interpret, run, time_execution,

@@ -35,7 +35,7 @@ import numpy as np
 import crackfill
 from crackfill.errors import CrackfillError
 from crackfill.fillplan import FillPlan, PlanStroke
-from crackfill.motion import Event, Move, Wait
+from crackfill.motion_items import Event, Move, Wait
 from crackfill.urscript import interpret
 from crackfill.urscript.check import check, incomplete
 from crackfill.urscript.formats import (environment, fixed, format_m, format_s, format_ur_pose,

@@ -13,7 +13,7 @@ import numpy as np
 
 from crackfill import kinematics
 from crackfill.errors import CrackfillError
-from crackfill.motion import Move, Wait
+from crackfill.motion_items import Move, Wait
 from crackfill.urscript import interpret
 from crackfill.urscript import syntax as ast
 from crackfill.urscript.check import Diagnostic, Static, assigned_names, call_arg, constant
