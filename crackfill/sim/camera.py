@@ -25,7 +25,8 @@ How it is fast
 --------------
 Every ray is intersected with the plane of the top face (z = 0) and with the table plane.
 Per heightfield (cached by ``id``; heightfields are immutable; a pristine one also by its
-content, :mod:`crackfill.sim.cache`, for the next simulator of the station), distance
+content, :mod:`crackfill.sim.cache`, for the next simulator of the station, and on disk for
+the next run), distance
 rasters say how far each cell is from anything that is not flat top face, or not flat table. A ray whose plane hit
 lies farther from such cells than the ray (or the segment from the hit to the second imager)
 travels horizontally across the band of heights of the heightfield is finished in closed form
@@ -49,7 +50,7 @@ from scipy.special import ndtri
 
 from crackfill.errors import CrackfillError
 from crackfill.geometry import check_transform
-from crackfill.sim.cache import ByContent, surface_key
+from crackfill.sim.cache import ByContent, disk_cached, surface_key
 
 __all__ = ["render"]
 
@@ -113,9 +114,10 @@ _RASTERS: OrderedDict[int, tuple[weakref.ref, _Rasters]] = OrderedDict()
 _TEXTURES: OrderedDict[tuple[int, int], tuple[weakref.ref, np.ndarray]] = OrderedDict()
 _TABLE_TEXTURE: dict[int, np.ndarray] = {}
 _CACHE_SIZE = 3
-# the same, for a new heightfield equal to one seen before (a new simulator of a station)
-_RASTERS_BY_CONTENT = ByContent(2)
-_TEXTURES_BY_CONTENT = ByContent(2)
+# the same, for a new heightfield equal to one seen before (a new simulator of a station),
+# and on disk for the next run (crackfill.sim.cache: 0.5 s and 0.15 s on the default grid)
+_RASTERS_BY_CONTENT = ByContent(2, disk="rasters")
+_TEXTURES_BY_CONTENT = ByContent(2, disk="texture")
 
 
 def _cached(cache: OrderedDict, key, heightfield, build):
@@ -267,15 +269,22 @@ def _build_texture(hf, seed: int) -> np.ndarray:
 
 
 def _table_texture(seed: int) -> np.ndarray:
-    """Periodic 1024 x 1024 texture of the table at 1 mm per texel, around 1 (flat float32)."""
+    """Periodic 1024 x 1024 texture of the table at 1 mm per texel, around 1 (flat float32);
+    kept on disk too (0.3 s to build)."""
     if seed not in _TABLE_TEXTURE:
-        rng = np.random.default_rng([seed, 0x7AB1E])
-        n = 1024
-        tex = (1.0 + 0.10 * _periodic_noise(rng, n, 40.0) + 0.06 * _periodic_noise(rng, n, 6.0)
-               + 0.04 * _periodic_noise(rng, n, 1.5))
+        tex = disk_cached("table-texture", (int(seed),), lambda: _build_table_texture(seed),
+                          mapped=True)
         _TABLE_TEXTURE.clear()
-        _TABLE_TEXTURE[seed] = tex.astype(np.float32).ravel()
+        _TABLE_TEXTURE[seed] = tex
     return _TABLE_TEXTURE[seed]
+
+
+def _build_table_texture(seed: int) -> np.ndarray:
+    rng = np.random.default_rng([seed, 0x7AB1E])
+    n = 1024
+    tex = (1.0 + 0.10 * _periodic_noise(rng, n, 40.0) + 0.06 * _periodic_noise(rng, n, 6.0)
+           + 0.04 * _periodic_noise(rng, n, 1.5))
+    return tex.astype(np.float32).ravel()
 
 
 def _periodic_noise(rng: np.random.Generator, n: int, sigma: float) -> np.ndarray:

@@ -36,6 +36,7 @@ from scipy.spatial import cKDTree
 from crackfill import resources
 from crackfill.errors import CrackfillError
 from crackfill.schema import key, parse_section
+from crackfill.sim.cache import adopt_key, disk_cached, surface_key
 
 __all__ = [
     "Profile", "CrackSpec", "BlockSpec", "SpecimenSpec", "Specimen", "Heightfield",
@@ -479,11 +480,25 @@ class Specimen:
         """The block's top face with its grooves and texture on a grid of ``cell`` m.
 
         Cached per ``(cell, margin)``: the specimen is a physical object and does not change.
+        Also kept in the user's disk cache (:func:`crackfill.sim.cache.disk_cached`, mapped,
+        with its content key), by the block, the grooves and the grid: the next simulator of
+        the same specimen, in this process or the next, reads it (ms) instead of building it
+        (1 s on the default grid).
         """
         cache_key = (cell, margin)
         if cache_key not in self._heightfields:
-            self._heightfields[cache_key] = self._build_heightfield(cell, margin)
+            inputs = (self.spec.block, tuple((c.points, c.smooth, c.shape, c.width, c.depth)
+                                             for c in self.spec.cracks), float(cell),
+                      float(margin))
+            hf, content = disk_cached("heightfield", inputs,
+                                      lambda: self._keyed_heightfield(cell, margin), mapped=True)
+            adopt_key(hf, content)
+            self._heightfields[cache_key] = hf
         return self._heightfields[cache_key]
+
+    def _keyed_heightfield(self, cell: float, margin: float) -> tuple[Heightfield, bytes]:
+        hf = self._build_heightfield(cell, margin)
+        return hf, surface_key(hf)
 
     def _build_heightfield(self, cell: float, margin: float) -> Heightfield:
         sx, sy, sz = self.spec.block.size
