@@ -1,36 +1,80 @@
-"""Figures as PNG bytes (matplotlib, no display needed)."""
+"""Figures as PNG bytes (matplotlib, no display needed).
+
+Figures are made with matplotlib's object API (:class:`~matplotlib.figure.Figure` drawn by the
+Agg canvas), not pyplot: no backend to choose, no figure manager, and 0.1-0.2 s less to
+import.
+"""
 
 from __future__ import annotations
 
 import io
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import numpy as np
+from matplotlib import colormaps
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
 from scipy import ndimage as ndi
 
 __all__ = ["simulation_figure", "detection_figure", "calibration_figure",
            "segmentation_figure"]
 
+_DPI = 110
 
-def _png(fig) -> bytes:
+
+def _figure(**kwargs) -> Figure:
+    """A figure on its own Agg canvas at the saving resolution (``kwargs``:
+    :class:`~matplotlib.figure.Figure`'s)."""
+    fig = Figure(dpi=_DPI, **kwargs)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _subplots(*args, figsize, layout="constrained", gridspec_kw=None, **kwargs):
+    """``(figure, axes)`` as ``pyplot.subplots`` gives them."""
+    fig = _figure(figsize=figsize, layout=layout)
+    return fig, fig.subplots(*args, gridspec_kw=gridspec_kw, **kwargs)
+
+
+def _png(fig, *, compress_level: int = 6) -> bytes:
+    """The figure as PNG bytes. The layout engine runs once, here, then leaves the figure:
+    saving a figure with one would lay it out twice (a dry drawing first, then the drawing),
+    a third of the time of most of these figures. ``compress_level`` (zlib, 0-9): 1 for a
+    figure that is mostly a photograph, which compresses little and slowly at 6 (the
+    detection figure: 0.46 s and 890 kB at 6, 0.10 s and 1,080 kB at 1)."""
+    engine = fig.get_layout_engine()
+    if engine is not None:
+        engine.execute(fig)                 # at fig.dpi, the saving resolution (_figure)
+        fig.set_layout_engine(None)
     buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=110)
-    plt.close(fig)
+    fig.savefig(buffer, format="png", dpi=_DPI, pil_kwargs={"compress_level": compress_level})
     return buffer.getvalue()
+
+
+def _shown(image: np.ndarray, step: int) -> np.ndarray:
+    """``image`` (H, W[, C]) averaged over ``step`` x ``step`` blocks (the rows and columns
+    past the last whole block dropped): about the pixels a figure shows of a large frame, so
+    matplotlib resamples and compresses a quarter of them (float32)."""
+    if step <= 1:
+        return np.asarray(image, dtype=np.float32)
+    rows, cols = image.shape[0] // step, image.shape[1] // step
+    blocks = np.asarray(image[:rows * step, :cols * step], dtype=np.float32)
+    return blocks.reshape(rows, step, cols, step, *image.shape[2:]).mean(axis=(1, 3))
+
+
+def _step(width: int, shown: int) -> int:
+    """The block size :func:`_shown` uses for an image ``width`` px wide shown about
+    ``shown`` px wide (the next smaller whole factor: never fewer pixels than shown)."""
+    return max(1, int(width // shown))
 
 
 def simulation_figure(rgb: np.ndarray, depth: np.ndarray, profile_x: np.ndarray,
                       profile_z: np.ndarray, *, title: str) -> bytes:
     """The simulated camera frame, its depth (holes in black) and one laser profile."""
-    fig, axes = plt.subplots(1, 3, figsize=(17, 3.8), layout="constrained",
-                             gridspec_kw={"width_ratios": [1, 1.1, 0.9]})
+    fig, axes = _subplots(1, 3, figsize=(17, 3.8), gridspec_kw={"width_ratios": [1, 1.1, 0.9]})
     axes[0].imshow(rgb)
     axes[0].set_title("colour (1920x1080)")
     shown = np.where(depth > 0, depth * 1e3, np.nan)
-    cmap = plt.get_cmap("viridis").with_extremes(bad="black")
+    cmap = colormaps["viridis"].with_extremes(bad="black")
     image = axes[1].imshow(shown, cmap=cmap)
     axes[1].set_title("aligned depth, mm (black: no measurement)")
     fig.colorbar(image, ax=axes[1], fraction=0.04, pad=0.02)
@@ -57,8 +101,7 @@ def segmentation_figure(panels: list[tuple[str, np.ndarray, np.ndarray, np.ndarr
 
     cols = min(3, len(panels))
     rows = -(-len(panels) // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 3.9 * rows), layout="constrained",
-                             squeeze=False)
+    fig, axes = _subplots(rows, cols, figsize=(5.2 * cols, 3.9 * rows), squeeze=False)
     for ax in axes.flat:
         ax.set_axis_off()
     for ax, (name, rgb, pred, true) in zip(axes.flat, panels):
@@ -84,14 +127,19 @@ def detection_figure(rgb: np.ndarray, mask: np.ndarray, graph_image, waypoints_r
     ``waypoints_rc`` holds one (N, 2) array of (row, col) per branch, ``labels`` one text per
     component.
     """
-    fig, axes = plt.subplots(1, 2, figsize=(16, 4.8), layout="constrained")
-    overlay = rgb.astype(float) / 255.0
-    tint = np.array([1.0, 0.15, 0.1])
-    overlay[mask] = 0.45 * overlay[mask] + 0.55 * tint
-    axes[0].imshow(overlay)
+    fig, axes = _subplots(1, 2, figsize=(16, 4.8))
+    # each panel shows the frame about 780 px wide: average it down first (same look, a
+    # quarter of the pixels to resample and compress); drawn over the frame's pixel grid
+    step = _step(rgb.shape[1], 780)
+    colour = _shown(rgb, step) / np.float32(255.0)
+    share = _shown(mask, step)[..., None]            # crack pixels in each block
+    tint = np.array([1.0, 0.15, 0.1], dtype=np.float32)
+    overlay = np.clip(colour * (1.0 - 0.55 * share) + 0.55 * tint * share, 0.0, 1.0)
+    extent = (-0.5, colour.shape[1] * step - 0.5, colour.shape[0] * step - 0.5, -0.5)
+    axes[0].imshow(overlay, extent=extent)
     axes[0].set_title(f"segmentation ({int(mask.sum())} crack pixels)")
-    axes[1].imshow(rgb, alpha=0.55)
-    colours = plt.get_cmap("tab10")
+    axes[1].imshow(np.clip(0.55 * colour + 0.45, 0.0, 1.0), extent=extent)   # faded on white
+    colours = colormaps["tab10"]
     for branch, cid, rc in zip(graph_image.branches, graph_image.component, waypoints_rc):
         colour = colours(int(cid) % 10)
         axes[1].plot(branch.path[:, 1], branch.path[:, 0], "-", color=colour, linewidth=1.2)
@@ -112,7 +160,7 @@ def detection_figure(rgb: np.ndarray, mask: np.ndarray, graph_image, waypoints_r
         ax.set_xticks([])
         ax.set_yticks([])
     fig.suptitle(title)
-    return _png(fig)
+    return _png(fig, compress_level=1)
 
 
 def calibration_figure(model, alternative=None, *, title: str | None = None) -> bytes:
@@ -126,8 +174,8 @@ def calibration_figure(model, alternative=None, *, title: str | None = None) -> 
     v = np.array([r.speed for r in rows]) * 1e3
     mean = np.array([r.area_mean for r in rows]) * 1e6
     std = np.array([r.area_std for r in rows]) * 1e6
-    fig, (top, bottom) = plt.subplots(2, 1, figsize=(7.5, 6.5), layout="constrained",
-                                      sharex=True, gridspec_kw={"height_ratios": [3, 1.3]})
+    fig, (top, bottom) = _subplots(2, 1, figsize=(7.5, 6.5), sharex=True,
+                                   gridspec_kw={"height_ratios": [3, 1.3]})
     top.errorbar(v, mean, yerr=std, fmt="o", color="black", capsize=4, markersize=5,
                  label="measured (mean +- std)", zorder=3)
     lo, hi = model.v_min * 1e3, model.v_max * 1e3

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from crackfill.report.figures import _png, plt
+from crackfill.report.figures import _png, _shown, _step, _subplots
 
 __all__ = ["path_speed_figure", "profile_overlay_figure", "filled_surface_figure",
            "fill_error_figure", "fill_truth_figure"]
@@ -51,7 +51,7 @@ def path_speed_figure(strokes: list[tuple[np.ndarray, np.ndarray]], rgbd_points:
     xlim, ylim, figsize = _top_view([P[:, :2] * 1e3 for P, _ in strokes]
                                     + [line[:, :2] * 1e3 for line in truth]
                                     + [rgbd_points[:, :2] * 1e3])
-    fig, ax = plt.subplots(figsize=figsize, layout="constrained")
+    fig, ax = _subplots(figsize=figsize)
     for line in truth:
         ax.plot(line[:, 0] * 1e3, line[:, 1] * 1e3, "-", color="0.75", linewidth=6,
                 solid_capstyle="round", label="true centreline" if line is truth[0] else None)
@@ -90,7 +90,7 @@ def profile_overlay_figure(pairs: list[tuple[str, tuple, tuple]], *, title: str)
     ``pairs`` holds ``(label, (x_pre, z_pre), (x_post, z_post))`` with m in the laser frame.
     """
     n = max(len(pairs), 1)
-    fig, axes = plt.subplots(1, n, figsize=(4.2 * n, 3.4), layout="constrained", squeeze=False)
+    fig, axes = _subplots(1, n, figsize=(4.2 * n, 3.4), squeeze=False)
     for ax, (label, pre, post) in zip(axes[0], pairs):
         ax.plot(pre[0] * 1e3, pre[1] * 1e3, ".", markersize=1.5, color="tab:blue",
                 label="pre-fill")
@@ -114,18 +114,21 @@ def filled_surface_figure(height: np.ndarray, fill: np.ndarray, extent: tuple, *
     ``height`` and ``fill`` are (rows, cols) in m on the specimen grid (rows along y);
     ``extent`` is ``(x_min, x_max, y_min, y_max)`` in m.
     """
-    fig, axes = plt.subplots(1, 2, figsize=(15, 4.6), layout="constrained")
+    fig, axes = _subplots(1, 2, figsize=(15, 4.6))
     step = max(1, int(np.ceil(max(height.shape) / 1600)))   # keep the figure light
     h, f = height[::step, ::step], fill[::step, ::step]
     gy, gx = np.gradient(h)
     shade = np.clip(0.6 - 40.0 * (gx + gy), 0.0, 1.0)
+    # each panel shows about 700 px of the block's length: average the images down to
+    # that first (a quarter of the pixels to resample and compress), over the same extent
+    shown = _step(shade.shape[1], 700)
+    shade, f = _shown(shade, shown), _shown(f, shown) * np.float32(1e3)   # f in mm
     mm = [v * 1e3 for v in extent]
     axes[0].imshow(shade, cmap="gray", origin="lower", extent=mm, vmin=0, vmax=1)
-    filled = np.ma.masked_where(f <= 1e-6, f * 1e3)
+    filled = np.ma.masked_where(f <= 1e-3, f)
     axes[0].imshow(filled, cmap="autumn", origin="lower", extent=mm, alpha=0.55)
     axes[0].set_title("filled specimen (shaded; filler tinted)")
-    image = axes[1].imshow(np.ma.masked_where(f <= 1e-6, f * 1e3), cmap="magma",
-                           origin="lower", extent=mm)
+    image = axes[1].imshow(filled, cmap="magma", origin="lower", extent=mm)
     fig.colorbar(image, ax=axes[1], label="filler thickness, mm")
     axes[1].set_title("filler thickness")
     for ax in axes:
@@ -138,7 +141,7 @@ def filled_surface_figure(height: np.ndarray, fill: np.ndarray, extent: tuple, *
 def fill_error_figure(series: list[tuple[str, np.ndarray, np.ndarray]], *, title: str) -> bytes:
     """Signed fill error along the crack: one ``(label, arc length m, eps_signed)`` per run
     (over 0: overfilled, under 0: underfilled)."""
-    fig, ax = plt.subplots(figsize=(9, 3.6), layout="constrained")
+    fig, ax = _subplots(figsize=(9, 3.6))
     for label, s, e in series:
         ax.plot(s * 1e3, e, ".-", markersize=3, linewidth=0.8, label=label)
     ax.axhline(0.0, color="black", linewidth=0.8)
@@ -157,8 +160,8 @@ def fill_truth_figure(points: np.ndarray, status: np.ndarray, eps_signed: np.nda
     (``points`` (M, 3) m, specimen frame; ``status`` 0 filled, 1 open, 2 overfilled) on the
     block's top face (``block``: its length and width, m) and the signed fill error along
     each true crack (``s`` m, ``crack`` index per station)."""
-    fig, (top, along) = plt.subplots(1, 2, figsize=(15, 4.6), layout="constrained",
-                                     gridspec_kw={"width_ratios": [1.1, 1]})
+    fig, (top, along) = _subplots(1, 2, figsize=(15, 4.6),
+                                  gridspec_kw={"width_ratios": [1.1, 1]})
     colours = {0: ("tab:green", "filled"), 1: ("tab:red", "open"),
                2: ("tab:blue", "overfilled")}
     for value, (colour, label) in colours.items():
