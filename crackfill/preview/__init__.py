@@ -15,10 +15,14 @@ and the data are inlined in the page, so it fetches nothing. The page poses the 
 it interpolates joint keyframes linearly in time and runs the DH chain in JavaScript, so what
 it draws is checked against the interpreter by ``tests/test_preview.py`` in a real browser.
 
-Keyframes: the joints are solved (:func:`crackfill.kinematics.solve`, each from the previous
-one) at both ends of every rest and every :data:`KEY_STEP_S` of motion, then at the
-middle of any interval where the linearly interpolated joints put the TCP more than
-:data:`KEY_TOL_M` from the interpreter's sample, until none does.
+Keyframes: the joints are solved at both ends of every rest and every :data:`KEY_STEP_S` of
+motion, each continuing from the one before (:func:`crackfill.kinematics.track_path`, all at
+once: 0.02 s instead of 0.5 s for the 450 keys of the default run; a path it refuses, a jump
+of the arm between two keys, is solved key by key with :func:`crackfill.kinematics.solve`),
+then at the middle of any interval where the linearly interpolated joints put the TCP more
+than :data:`KEY_TOL_M` from the interpreter's sample (each from the key before it), until
+none does. A run keeps no joint trajectory to reuse: the interpreter times linear moves in
+Cartesian space and keeps only the joints at the end.
 
 Frames: the scene is the robot base frame (z up), in m, as ``crackfill simulate`` writes its
 trajectory; see docs/preview.md for what each drawn element is.
@@ -114,16 +118,28 @@ def _keyframes(result, *, q_start, T_flange_tcp, station) -> tuple:
     solved: dict[int, np.ndarray] = {}
     dh, limits = station.robot.dh, station.robot.limits
 
+    def label(i):
+        return f"the TCP at t = {t[i]:.3f} s"
+
+    def flange(indices):
+        T = np.zeros((len(indices), 4, 4))
+        T[:, :3, :3], T[:, :3, 3], T[:, 3, 3] = result.R_base_tcp[indices], P[indices], 1.0
+        return T @ T_tcp_flange
+
     def solve(indices):
         for i in sorted(indices):
             before = [k for k in solved if k < i]
             seed = solved[max(before)] if before else q_start
-            T = np.eye(4)
-            T[:3, :3], T[:3, 3] = result.R_base_tcp[i], P[i]
-            solved[i] = kinematics.solve(T @ T_tcp_flange, seed=seed, dh=dh, limits=limits,
-                                         label=f"the TCP at t = {t[i]:.3f} s")
+            solved[i] = kinematics.solve(flange([i])[0], seed=seed, dh=dh, limits=limits,
+                                         label=label(i))
 
-    solve(keys)
+    first = np.array(sorted(keys))
+    try:
+        solved.update(zip(first.tolist(), kinematics.track_path(
+            flange(first), q_start, station.robot, lambda k: label(first[k]))))
+    except CrackfillError:                    # a jump between two keys: key by key
+        solved.clear()
+        solve(keys)
     for _ in range(20):
         idx = np.array(sorted(solved))
         Q = np.array([solved[i] for i in idx])
