@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from crackfill import centerline, detect, geometry, localize
+from crackfill.recess import Recess, fill_recesses
 from crackfill.crackgraph import CrackGraph
 from crackfill.errors import CrackfillError
 from crackfill.fileio import read_json
@@ -40,6 +41,7 @@ class Detection:
     backend: str
     graph_image: CrackGraph     # pixels
     graph: CrackGraph           # base frame, sampled at the station's spacing
+    recesses: tuple[Recess, ...] = ()   # floors the depth image added to ``mask``
 
 
 def capture_pose(station: Station, *, standoff: float = 0.45) -> np.ndarray:
@@ -52,6 +54,9 @@ def capture_pose(station: Station, *, standoff: float = 0.45) -> np.ndarray:
 def find_cracks(frame: RGBDFrame, station: Station, *, backend: str | None = None,
                 model: str | None = None, min_length: float = 0.02) -> Detection:
     """Segment, skeletonise and localise the cracks of one RGB-D frame.
+
+    The floor of a wide groove, which the segmenter leaves out between its walls, is added
+    from the depth image (:func:`crackfill.recess.fill_recesses`, ``Detection.recesses``).
 
     ``backend`` names the segmenter (None: :data:`crackfill.detect.DEFAULT_BACKEND`, the
     shipped model); ``min_length`` (m) drops components shorter than that on the surface.
@@ -73,10 +78,14 @@ def find_cracks(frame: RGBDFrame, station: Station, *, backend: str | None = Non
                              "depth stream was recorded and aligned to colour")
     z = float(np.median(frame.depth[valid]))
     # the image's scale on the surface: a network trained at another one sees it resampled
+    px_per_mm = frame.K[0, 0] / (z * 1e3)
     seg = detect.segment(frame.rgb, backend=backend or detect.DEFAULT_BACKEND, model=model,
-                         px_per_mm=frame.K[0, 0] / (z * 1e3))
+                         px_per_mm=px_per_mm)
+    # a wide groove's floor looks like the surface: the depth image finds it beside its walls
+    mask, recesses = fill_recesses(seg.mask, frame.depth, px_per_mm=px_per_mm)
     min_length_px = min_length * frame.K[0, 0] / z
-    graph_image = centerline.extract(seg.mask, min_length_px=min_length_px, strong=seg.strong)
+    graph_image = centerline.extract(mask, min_length_px=min_length_px,
+                                     strong=seg.strong | (mask & ~seg.mask))
     if not graph_image.branches:
         raise CrackfillError(
             f"no crack found: the highest crack probability in the image is "
@@ -84,9 +93,10 @@ def find_cracks(frame: RGBDFrame, station: Station, *, backend: str | None = Non
             "check the image, the lighting, or try another backend")
     graph = dataclasses.replace(
         localize.localize(graph_image, frame, station.tool.T_flange_camera,
-                          spacing=station.path.waypoint_spacing, mask=seg.mask),
+                          spacing=station.path.waypoint_spacing, mask=mask),
         weak_fraction=graph_image.weak_fraction)   # the same components, in the base frame
-    return Detection(frame, seg.prob, seg.mask, seg.threshold, seg.backend, graph_image, graph)
+    return Detection(frame, seg.prob, mask, seg.threshold, seg.backend, graph_image, graph,
+                     tuple(recesses))
 
 
 def scan_and_refine(route, sensors, station: Station, *, passes: int = 2, tips: bool = True):

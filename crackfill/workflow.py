@@ -206,7 +206,9 @@ def run_workflow(station: Station, *, seed: int = 0, speed: str | float = "adapt
     result.detection = stages.run(
         "detect", lambda: find_cracks(frame, station),
         lambda d: f"{d.graph.n_components} crack(s), {len(d.graph.branches)} branch(es), "
-                  f"{sum(len(b.path) for b in d.graph.branches)} waypoints")
+                  f"{sum(len(b.path) for b in d.graph.branches)} waypoints"
+                  + (f"; the floor of a wide groove from depth ({len(d.recesses)})"
+                     if d.recesses else ""))
     result.route = stages.run(
         "route", lambda: make_route(result.detection.graph, method=how.route),
         lambda r: f"{len(r.strokes)} stroke(s), {r.process_length * 1e3:.0f} mm, air "

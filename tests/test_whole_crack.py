@@ -107,6 +107,17 @@ shape = "V"
 width_mm = 9
 depth_mm = 7
 ''',
+    # a wide flat-floored groove along an arc (25 mm, 1.5 mm deep): the segmenter marks
+    # little more than its walls, the depth image finds the floor
+    "wide": 'name = "wide"\n' + BLOCK + '''
+[[crack]]
+id = "main"
+centerline_mm = [[-60, -25], [-20, 5], [25, 10], [60, -10]]
+smooth = true
+shape = "rect"
+width_mm = 25
+depth_mm = 1.5
+''',
 }
 TIPS = ("straight", "near_edge", "arc")
 
@@ -252,6 +263,19 @@ def test_a_sharp_corner_is_followed_within_1_mm_and_never_turned_back(runs):
     for apex in ((-25, 20), (10, -15)):
         here = near(truth, apex, 5)
         assert np.mean(truth.below[here] / truth.pre[here]) < 0.1, apex
+
+
+@pytest.mark.slow
+def test_a_wide_flat_groove_is_filled_across_its_floor_by_one_stroke_down_its_middle(runs):
+    result = runs["wide"]
+    assert result.detection.recesses
+    assert len(result.plan.strokes) == 1
+    _, _, u, _ = result.sim.truth_nearest(result.plan.strokes[0].points)
+    assert np.max(np.abs(u)) < 2e-3, np.abs(u).max()   # not along a wall, 12.5 mm aside
+    summary = result.truth.summary()
+    assert summary["open_volume_fraction"] <= 0.03, summary
+    assert summary["eps_mean_dense"] <= 0.08, summary
+    assert summary["spill_mm3"] < 0.02 * summary["groove_volume_mm3"], summary
 
 
 def _profile(z):
