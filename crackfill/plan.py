@@ -15,7 +15,7 @@ How :func:`plan` decides
   can lay: extra passes (the area split evenly); less than ``v_max`` lays: ``v_max`` and a
   :class:`PlanWarning` (overfill). A fixed speed outside the range is warned about.
 * Limits, the lowest wins: TCP speed, joint speeds (Jacobian, JOINT_SPEED_MARGIN), blend
-  curvature (:data:`crackfill.motion.BLEND_CENTRIPETAL`), acceleration (speeds reached at
+  curvature (:data:`crackfill.motion_paths.BLEND_CENTRIPETAL`), acceleration (speeds reached at
   segment middles: v^2 changes by at most ``2 a`` times the distance between middles, from
   rest in half a segment next to a stop; forward and backward passes).
 * Blends: BLEND_FRACTION of the shorter neighbouring segment, within BLEND_DEVIATION_MAX of

@@ -1,9 +1,10 @@
 """The UR arm's kinematics, in one room.
 
-- :mod:`.arm`: the DH model, forward kinematics and the geometric Jacobian of one joint
-  vector, closed-form inverse kinematics over all branches, :func:`solve` (the branch
-  nearest a seed, inside the joint limits) and the limit checks; its module doc gives the
-  conventions (standard DH, branch order).
+- :mod:`.arm`: the DH model, the joint limits and their check, forward kinematics and the
+  geometric Jacobian of one joint vector; its module doc gives the conventions (standard
+  DH).
+- :mod:`.ik`: closed-form inverse kinematics over all branches, :func:`solve` (the branch
+  nearest a seed, inside the joint limits), :func:`solve_first`, :func:`is_reachable`.
 - :mod:`.batch`: forward kinematics and Jacobians of many joint vectors at once.
 - :mod:`.track`: inverse kinematics along a path (each pose continuing from the one before,
   a wrist flip in the middle refused).
