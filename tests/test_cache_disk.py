@@ -143,15 +143,20 @@ def test_a_new_specimen_reads_its_heightfield_from_disk(own_cache, monkeypatch):
     assert len(list((user_cache_dir() / "heightfield").iterdir())) == 3
 
 
-def test_a_new_process_renders_the_same_frame_from_the_disk_cache(own_cache, monkeypatch):
-    station = load_station()
-    before = SimStation(station, rng=np.random.default_rng(1)).capture(capture_pose(station))
-    # as a new process: nothing in memory, only what the disk keeps
+def _as_a_new_process(monkeypatch):
+    """Nothing the renderer built kept in memory: only what the disk keeps."""
     for by_content in (camera._RASTERS_BY_CONTENT, camera._TEXTURES_BY_CONTENT):
         monkeypatch.setattr(by_content, "_values", type(by_content._values)())
     monkeypatch.setattr(camera, "_RASTERS", type(camera._RASTERS)())
     monkeypatch.setattr(camera, "_TEXTURES", type(camera._TEXTURES)())
     monkeypatch.setattr(camera, "_TABLE_TEXTURE", {})
+
+
+def test_a_new_process_renders_the_same_frame_from_the_disk_cache(own_cache, monkeypatch):
+    station = load_station()
+    _as_a_new_process(monkeypatch)                       # built here, kept on disk
+    before = SimStation(station, rng=np.random.default_rng(1)).capture(capture_pose(station))
+    _as_a_new_process(monkeypatch)
 
     def fail(*args):
         raise AssertionError("built again")
