@@ -57,8 +57,11 @@ def _shown(image: np.ndarray, step: int) -> np.ndarray:
     if step <= 1:
         return np.asarray(image, dtype=np.float32)
     rows, cols = image.shape[0] // step, image.shape[1] // step
-    blocks = np.asarray(image[:rows * step, :cols * step], dtype=np.float32)
-    return blocks.reshape(rows, step, cols, step, *image.shape[2:]).mean(axis=(1, 3))
+    total = np.zeros((rows, cols) + image.shape[2:], dtype=np.float32)
+    for i in range(step):               # step^2 strided sums: faster than a mean over axes
+        for j in range(step):
+            total += image[i:rows * step:step, j:cols * step:step]
+    return total / np.float32(step * step)
 
 
 def _step(width: int, shown: int) -> int:
