@@ -18,7 +18,7 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from crackfill import centerline, geometry
+from crackfill import centerline, geometry, skeleton, tracing
 from crackfill.crackgraph import BASE, CrackGraph
 from crackfill.errors import CrackfillError
 
@@ -50,7 +50,7 @@ def band_width(mask: np.ndarray, length: float) -> float:
 
 def check_invariants(mask, graph: CrackGraph, **kw) -> None:
     """What every graph must satisfy (called on every synthetic mask of this file)."""
-    sk = centerline.skeleton(mask, fill_holes_px=kw.get("fill_holes_px", 64))
+    sk = skeleton.skeleton(mask, fill_holes_px=kw.get("fill_holes_px", 64))
     assert not (sk[:-1, :-1] & sk[1:, :-1] & sk[:-1, 1:] & sk[1:, 1:]).any(), "2x2 block"
     raw = centerline.extract(mask, smoothing=0, **kw)
     assert len(raw.branches) == len(graph.branches)
@@ -195,7 +195,7 @@ def test_cross_is_one_node_of_degree_four(angle):
     if angle == 60:
         # the skeleton itself has two junctions a few px apart: they are merged because
         # their inscribed discs overlap
-        raw = centerline._trace(centerline.skeleton(m))
+        raw = tracing._trace(skeleton.skeleton(m))
         assert sum(1 for n in raw.pos if raw.degree(n) >= 3) == 2
 
 
@@ -287,7 +287,7 @@ def test_pinholes_do_not_change_the_graph():
     m = m.astype(bool)
     holed = m.copy()
     rng = np.random.default_rng(3)
-    rows, cols = np.nonzero(centerline.skeleton(m))
+    rows, cols = np.nonzero(skeleton.skeleton(m))
     pick = rng.choice(len(rows), 8, replace=False)
     for k, i in enumerate(pick):
         s = 3 + k % 4                                 # 3x3 .. 6x6 px holes (<= 36 px)
@@ -328,7 +328,7 @@ def test_thinning_removes_redundant_pixels_and_keeps_topology():
     sk[1:4, 30] = True                                # an L: its corner [3, 30] is redundant
     sk[3, 31:40] = True
     sk[30:32, 10:12] = True                           # a lone 2x2 block
-    thin = centerline._thin_minimal(sk.copy())
+    thin = skeleton._thin_minimal(sk.copy())
     assert not (thin[:-1, :-1] & thin[1:, :-1] & thin[:-1, 1:] & thin[1:, 1:]).any()
     assert label(thin, connectivity=2).max() == label(sk, connectivity=2).max()
     assert euler_number(thin, connectivity=2) == euler_number(sk, connectivity=2)
@@ -336,7 +336,7 @@ def test_thinning_removes_redundant_pixels_and_keeps_topology():
     assert not thin[3, 30]
     k = np.arange(19)                                 # the staircase is now a diagonal
     assert thin[5 + k, 5 + k].all() and not thin[5 + k, 6 + k].any()
-    raw, clean = centerline._trace(sk), centerline._trace(thin)
+    raw, clean = tracing._trace(sk), tracing._trace(thin)
     assert sum(1 for n in raw.pos if raw.degree(n) >= 3) > 1   # corners look like junctions
     degrees = sorted(clean.degree(n) for n in clean.pos)
     assert degrees == [1, 1, 1, 1, 1, 1, 1, 3]        # (the 2x2 block: a 2-pixel segment)
@@ -523,11 +523,11 @@ def test_the_graph_built_on_the_cracks_window_is_the_whole_images(monkeypatch):
 
 def test_the_window_is_the_bounding_box_with_a_margin_clipped_to_the_image():
     m = np.zeros((50, 80), bool)
-    assert centerline._window(m) is None
+    assert skeleton._window(m) is None
     m[10:20, 30:40] = True
     m[1, 78] = True
-    k = centerline._WINDOW_MARGIN_PX
-    assert centerline._window(m) == (slice(0, 20 + k), slice(30 - k, 80))
+    k = skeleton._WINDOW_MARGIN_PX
+    assert skeleton._window(m) == (slice(0, 20 + k), slice(30 - k, 80))
 
 
 # ---- weak evidence ------------------------------------------------------------------------
