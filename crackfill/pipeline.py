@@ -17,14 +17,14 @@ from crackfill.recess import Recess, fill_recesses
 from crackfill.crackgraph import CrackGraph
 from crackfill.errors import CrackfillError
 from crackfill.fileio import read_json
-from crackfill.follow import (drop_reversals, extend_to_tips, follow_corners,
-                              join_at_junctions, lay_junctions_once, straighten)
+from crackfill.follow import drop_reversals, follow_corners, lay_junctions_once, straighten
 from crackfill.refine import (WAYPOINTS_FORMAT, junction_points, load_waypoints, refine,
                               route_scan_poses)
 from crackfill.route import Route, Stroke
 from crackfill.route import route as make_route
 from crackfill.sensors import RGBDFrame
 from crackfill.station import Station
+from crackfill.walk import extend_to_tips, join_at_junctions
 
 __all__ = ["Detection", "find_cracks", "capture_pose", "scan_and_refine", "load_route",
            "route_from_refined"]

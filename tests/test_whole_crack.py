@@ -15,9 +15,9 @@ from conftest import small_station
 from crackfill.sim.calibration import calibrate_on_sim
 from crackfill.errors import CrackfillWarning
 from crackfill.geometry import apply, invert
-from crackfill.follow import _groove_under
 from crackfill.sensors import LaserProfile
 from crackfill.station import load_station
+from crackfill.walk import _groove_under
 from crackfill.workflow import run_workflow
 
 BLOCK = '[block]\nsize_mm = [200, 120, 40]\n'
