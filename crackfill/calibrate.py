@@ -119,9 +119,12 @@ def merge_rows(rows: Sequence[CalibrationRow], *,
         total = float(n.sum())
         pooled = float(np.dot(n, mean) / total)
         ss = float(np.dot(n - 1.0, std ** 2) + np.dot(n, (mean - pooled) ** 2))
+        widths = np.array([r.width for r in group])
+        known = np.isfinite(widths)
+        width = float(np.dot(n[known], widths[known]) / n[known].sum()) if known.any() else math.nan
         out.append(CalibrationRow(float(np.dot(n, [r.speed for r in group]) / total), pooled,
                                   math.sqrt(ss / (total - 1.0)) if total > 1 else 0.0,
-                                  int(total)))
+                                  int(total), width))
     return tuple(out)
 
 

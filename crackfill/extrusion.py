@@ -35,6 +35,7 @@ class CalibrationRow:
     area_mean: float      # m^2
     area_std: float       # m^2
     n: int                # profiles measured
+    width: float = math.nan   # m, the bead's mean width (edge to edge); NaN: not measured
 
 
 @dataclass(frozen=True)
@@ -111,6 +112,16 @@ class ExtrusionModel:
             return self.params["Q"] / area
         return (area / self.params["c"]) ** (-1.0 / self.params["p"])
 
+    def bead_width(self, v):
+        """Bead width (m) at speed ``v`` (m/s) as the calibration measured it: interpolated
+        between the rows' speeds (linearly in log speed), the nearest row's outside them;
+        NaN where the rows carry no width (a model file from before widths were kept)."""
+        rows = sorted((r for r in self.rows if math.isfinite(r.width)), key=lambda r: r.speed)
+        v = np.asarray(v, dtype=float)
+        if not rows:
+            return np.full(v.shape, math.nan)
+        return np.interp(np.log(v), [math.log(r.speed) for r in rows], [r.width for r in rows])
+
     def flow(self, v):
         """Effective volumetric flow ``area(v) * v`` (m^3/s) at speed ``v``."""
         return self.area(v) * np.asarray(v, dtype=float)
@@ -158,7 +169,9 @@ class ExtrusionModel:
             "speed_range_mm_s": [self.v_min * 1e3, self.v_max * 1e3],
             "residual_rms_mm2": self.residual_rms * 1e6,
             "rows": [{"speed_mm_s": r.speed * 1e3, "area_mean_mm2": r.area_mean * 1e6,
-                      "area_std_mm2": r.area_std * 1e6, "n": r.n} for r in self.rows],
+                      "area_std_mm2": r.area_std * 1e6, "n": r.n}
+                     | ({"width_mm": r.width * 1e3} if math.isfinite(r.width) else {})
+                     for r in self.rows],
             "source": self.source,
         }
 
@@ -238,8 +251,14 @@ class ExtrusionModel:
             if r["n"] != int(r["n"]) or r["n"] < 1:
                 raise CrackfillError(f"{where}: n = {r['n']!r}: the number of profiles must be a "
                                      "whole number 1 or more")
+            width = r.get("width_mm", math.nan)          # optional: older files lack it
+            if "width_mm" in r and not (is_number(width) and math.isfinite(width)
+                                        and width > 0):
+                raise CrackfillError(f"{where}: width_mm = {width!r}: the bead's width must be "
+                                     "a positive number (mm), or leave it out")
             parsed.append(CalibrationRow(r["speed_mm_s"] * 1e-3, r["area_mean_mm2"] * 1e-6,
-                                         r["area_std_mm2"] * 1e-6, int(r["n"])))
+                                         r["area_std_mm2"] * 1e-6, int(r["n"]),
+                                         float(width) * 1e-3))
         return cls(kind, params, pstd, float(rng[0]) * 1e-3, float(rng[1]) * 1e-3,
                    float(residual) * 1e-6, tuple(parsed), str(data.get("source", "")) or source)
 

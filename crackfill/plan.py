@@ -14,6 +14,9 @@ How :func:`plan` decides
 * Range: never outside the calibrated speeds by choice. More than one pass at ``v_min``
   can lay: extra passes (the area split evenly); less than ``v_max`` lays: ``v_max`` and a
   :class:`PlanWarning` (overfill). A fixed speed outside the range is warned about.
+* Width (adaptive): a crack wider than the bead the calibration measured at the speed that
+  lays it gets passes side by side, each laying its share of the section, as many as their
+  beads need to cover the width (``_side_by_side``; at most ``[plan] max_passes``).
 * Limits, the lowest wins: TCP speed, joint speeds (Jacobian, JOINT_SPEED_MARGIN), blend
   curvature (:data:`crackfill.motion_paths.BLEND_CENTRIPETAL`), acceleration (speeds reached at
   segment middles: v^2 changes by at most ``2 a`` times the distance between middles, from
@@ -205,6 +208,71 @@ def _split_passes(target: np.ndarray, capacity: float, cfg, name: str, source: n
                     need[j] = p + 1
                     changed = True
     return need
+
+
+def _side_by_side(stroke, source, target, model, cfg, name: str):
+    """Passes side by side across a crack wider than one bead, and their offsets.
+
+    A bead is as wide as the calibration measured it at its speed
+    (:meth:`~crackfill.extrusion.ExtrusionModel.bead_width`); ``n`` passes, each laying
+    ``1/n`` of the section (in layers where that is more than one pass at ``v_min`` lays),
+    cover a crack ``W`` wide where ``n`` beads are at least ``W`` wide together; but never
+    so many that a pass lays less than one at ``v_max`` (it would overfill: a
+    :class:`PlanWarning` says so). Pass ``j``
+    runs ``(j - (n - 1) / 2) W / n`` to the side of the centreline (``W`` each point's
+    measured width). Returns the offsets, (n, points) m: one row of zeros for one pass, and
+    for a model or stroke without widths.
+
+    Raises
+    ------
+    CrackfillError
+        When ``[plan] max_passes`` beads side by side do not cover the crack (naming it,
+        its width and what to do); the planner then leaves the stroke out and plans the
+        others.
+    """
+    width = np.asarray(stroke.width, dtype=float)[source]
+    known = np.isfinite(width)
+    one = np.zeros((1, len(source)))
+    if not known.any() or not np.isfinite(model.bead_width(model.v_min)):
+        return one
+    width = np.where(known, width, np.median(width[known]))
+    capacity = float(model.area(model.v_min))
+    for n in range(1, cfg.max_passes + 1):
+        area = target / n
+        layer = area / np.maximum(np.ceil(area / capacity - 1e-9), 1.0)
+        v = np.clip(model.speed(layer), model.v_min, model.v_max)
+        bead = model.bead_width(v)
+        if np.all(n * bead >= width):
+            break
+    else:
+        i = int(np.argmax(width / (n * bead)))
+        raise CrackfillError(
+            f"{name} point {int(source[i])}: the crack is {width[i] * 1e3:.1f} mm wide; "
+            f"{n} beads of this paste side by side ({bead[i] * 1e3:.1f} mm each at "
+            f"{v[i] * 1e3:.3g} mm/s) do not cover it: raise [plan] max_passes or fill it by "
+            "another means")
+    # passes that would each lay less than the fastest calibrated speed lays would overfill:
+    # as many as the section allows, and the user is told
+    most = max(int(np.floor(float(np.median(target)) / float(model.area(model.v_max))
+                            + 1e-9)), 1)
+    if n > most:
+        i = int(np.argmax(width))
+        warnings.warn(
+            f"{name}: the crack is {width[i] * 1e3:.1f} mm wide and {n} beads side by side would "
+            f"cover it, but each would lay less than the fastest calibrated speed "
+            f"({model.v_max * 1e3:g} mm/s) lays: {most} pass{'es' if most > 1 else ''} across "
+            "it; calibrate faster speeds for narrower beads", PlanWarning, stacklevel=3)
+        n = most
+    if n == 1:
+        return one
+    return (np.arange(n)[:, None] - 0.5 * (n - 1)) * (width / n)[None, :]
+
+
+def _sideways(P: np.ndarray, N: np.ndarray) -> np.ndarray:
+    """Unit vectors in the surface, across the path at each point (normal x tangent)."""
+    tangent = np.gradient(P, axis=0)
+    across = np.cross(N, tangent)
+    return across / np.linalg.norm(across, axis=1, keepdims=True)
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
@@ -496,19 +564,27 @@ def plan(strokes, model, station, *, speed="adaptive", cracks=None,
             continue
         target = A * overfill
         name = f"stroke {k} (crack {stroke.component})"
-        need = (np.ones(len(P), dtype=int) if mode == "fixed"
-                else _split_passes(target, capacity, cfg, name, source))
-        # a stroke the robot cannot run (out of reach, a wrist flip) is left out, named, and
-        # the others are planned; a plan of none is the first stroke's error
+        # a stroke the robot cannot run (out of reach, a wrist flip) or a crack no number of
+        # passes covers is left out, named, and the others are planned; a plan of none is
+        # the first stroke's error
         mine, q_stroke = [], q_seed
         try:
-            for p in range(int(need.max())):
-                for lo, hi in _runs(need > p):
-                    ps, q_stroke, travel, q_eff = _plan_stroke(
-                        k, stroke, P[lo:hi], N[lo:hi], (target / need)[lo:hi], source[lo:hi],
-                        p, s, q_stroke, not out and not mine, notes,
-                        (joined[k][0] and lo == 0, joined[k][1] and hi == len(P)))
-                    mine.append((ps, q_eff, travel))
+            offsets = (np.zeros((1, len(P))) if mode == "fixed"
+                       else _side_by_side(stroke, source, target, model, cfg, name))
+            side = _sideways(P, N) if len(offsets) > 1 else None
+            target = target / len(offsets)
+            need = (np.ones(len(P), dtype=int) if mode == "fixed"
+                    else _split_passes(target, capacity, cfg, name, source))
+            layers = int(need.max())
+            for j, offset in enumerate(offsets):
+                Pj = P if side is None else P + offset[:, None] * side
+                for p in range(layers):
+                    for lo, hi in _runs(need > p):
+                        ps, q_stroke, travel, q_eff = _plan_stroke(
+                            k, stroke, Pj[lo:hi], N[lo:hi], (target / need)[lo:hi],
+                            source[lo:hi], j * layers + p, s, q_stroke, not out and not mine,
+                            notes, (joined[k][0] and lo == 0, joined[k][1] and hi == len(P)))
+                        mine.append((ps, q_eff, travel))
         except CrackfillError as exc:
             failed.append((k, stroke, exc))
             continue

@@ -363,8 +363,10 @@ class StripMeasurement:
     @property
     def row(self) -> CalibrationRow:
         a = self.areas
+        widths = [m.width for m, b in zip(self.measurements, self.beads) if b]
         return CalibrationRow(self.speed, float(a.mean()),
-                              float(a.std(ddof=1)) if len(a) > 1 else 0.0, int(len(a)))
+                              float(a.std(ddof=1)) if len(a) > 1 else 0.0, int(len(a)),
+                              float(np.mean(widths)))
 
     def failures(self) -> list[str]:
         """``"profile k: reason"`` for each profile without a bead."""

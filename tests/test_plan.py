@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from crackfill import kinematics
 from crackfill.cli import main
 from crackfill.errors import CrackfillError
-from crackfill.extrusion import ExtrusionModel
+from crackfill.extrusion import CalibrationRow, ExtrusionModel
 from crackfill.fillplan import EXTRUDER_EVENT, FillPlan, plan_items
 from crackfill.limits import BLEND_DEVIATION_MAX, BLEND_FRACTION, BLEND_TURN_MAX
 from crackfill.motion import run_motion
@@ -618,3 +618,63 @@ def test_a_hairline_is_reported_and_left_out_unless_the_station_fills_it():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", PlanWarning)
         assert len(plan([hair], MODEL, STATION, speed=0.01).strokes) == 1
+
+
+def wide_model():
+    """MODEL with bead widths measured at its calibration speeds (40, 28, 17 mm)."""
+    rows = tuple(CalibrationRow(v, Q / v, 0.0, 10, w)
+                 for v, w in ((0.006, 0.040), (0.010, 0.028), (0.020, 0.017)))
+    return dataclasses.replace(MODEL, rows=rows)
+
+
+def wide(P, area, width, component=0):
+    r = refined(P, area, component)
+    return dataclasses.replace(r, width=np.full(len(P), width))
+
+
+def test_a_crack_wider_than_its_bead_is_laid_by_passes_side_by_side():
+    model = wide_model()
+    # 100 mm^2 in one pass: 9.2 mm/s, a bead 30 mm wide: not enough for 32 mm
+    result = quiet([wide(line(), 100e-6, 0.032)], model, STATION)
+    assert len(result.strokes) == 2
+    shared = np.zeros(33)
+    for s in result.strokes:
+        given = s.source >= 0
+        np.add.at(shared, s.source[given], s.target_area[given])
+        assert MODEL.in_range(s.speed[1:]).all()
+    np.testing.assert_allclose(shared, 100e-6, rtol=1e-12)    # each lays half the section
+    offsets = sorted(float(np.median(s.points[:, 1] - CENTRE[1])) for s in result.strokes)
+    np.testing.assert_allclose(offsets, [-0.008, 0.008], atol=1e-9)     # W / 4 to each side
+    # 50 mm^2 each at 18.4 mm/s: two 18 mm beads cover it; a 10 mm crack is one pass
+    assert len(quiet([wide(line(), 100e-6, 0.010)], model, STATION).strokes) == 1
+    # a section that two passes would overfill (each under the 46 mm^2 of v_max) is one
+    # pass, with a warning that says why
+    with pytest.warns(PlanWarning, match=r"32.0 mm wide and 2 beads .* calibrate faster"):
+        result = plan([wide(line(), 80e-6, 0.032)], model, STATION)
+    assert len(result.strokes) == 1
+
+
+def test_a_model_without_bead_widths_lays_one_pass_and_a_crack_no_passes_cover_is_named():
+    assert len(quiet([wide(line(), 90e-6, 0.030)], MODEL, STATION).strokes) == 1
+    with pytest.raises(CrackfillError, match=r"stroke 0 \(crack 2\) point 0: the crack is "
+                       r"200.0 mm wide; 3 beads .* raise \[plan\] max_passes"):
+        quiet([wide(line(), 90e-6, 0.200, component=2)], wide_model(), STATION)
+    # beside a crack it can fill, it is left out with a warning and the other is planned
+    with pytest.warns(PlanWarning, match=r"200.0 mm wide.*stroke 1 \(crack 2\) is left out"):
+        result = plan([wide(line(), 90e-6, 0.010),
+                       wide(line(start=(-0.08, 0.03)), 90e-6, 0.200, component=2)],
+                      wide_model(), STATION)
+    assert {s.component for s in result.strokes} == {0}
+
+
+def test_bead_widths_round_trip_through_the_model_file_and_are_checked():
+    model = wide_model()
+    again = ExtrusionModel.from_dict(model.to_dict())
+    assert [r.width for r in again.rows] == pytest.approx([0.040, 0.028, 0.017])
+    assert float(again.bead_width(0.010)) == pytest.approx(0.028)
+    assert float(again.bead_width(0.050)) == pytest.approx(0.017)      # the nearest row's
+    assert math.isnan(float(MODEL.bead_width(0.010)))
+    data = model.to_dict()
+    data["rows"][1]["width_mm"] = -3
+    with pytest.raises(CrackfillError, match=r"rows\[1\]: width_mm = -3"):
+        ExtrusionModel.from_dict(data, source="m.json")

@@ -118,6 +118,16 @@ shape = "rect"
 width_mm = 25
 depth_mm = 1.5
 ''',
+    # 30 mm wide and 3 mm deep: wider than the bead that lays its 90 mm^2 (~28 mm)
+    "wider": 'name = "wider"\n' + BLOCK + '''
+[[crack]]
+id = "main"
+centerline_mm = [[-60, -5], [0, 5], [60, -5]]
+smooth = true
+shape = "rect"
+width_mm = 30
+depth_mm = 3
+''',
 }
 TIPS = ("straight", "near_edge", "arc")
 
@@ -266,15 +276,31 @@ def test_a_sharp_corner_is_followed_within_1_mm_and_never_turned_back(runs):
 
 
 @pytest.mark.slow
-def test_a_wide_flat_groove_is_filled_across_its_floor_by_one_stroke_down_its_middle(runs):
+def test_a_wide_flat_groove_is_found_from_depth_and_filled_across_its_floor(runs):
     result = runs["wide"]
     assert result.detection.recesses
+    # 37.5 mm^2 would need two ~15 mm beads for 25 mm, but each would lay less than the
+    # fastest calibrated speed lays: one pass, down the middle (not along a wall, 12.5 mm aside)
     assert len(result.plan.strokes) == 1
     _, _, u, _ = result.sim.truth_nearest(result.plan.strokes[0].points)
-    assert np.max(np.abs(u)) < 2e-3, np.abs(u).max()   # not along a wall, 12.5 mm aside
+    assert np.max(np.abs(u)) < 2e-3, np.abs(u).max()
     summary = result.truth.summary()
     assert summary["open_volume_fraction"] <= 0.03, summary
     assert summary["eps_mean_dense"] <= 0.08, summary
+    assert summary["spill_mm3"] < 0.02 * summary["groove_volume_mm3"], summary
+
+
+@pytest.mark.slow
+def test_a_crack_wider_than_one_bead_is_filled_by_passes_side_by_side(runs):
+    result = runs["wider"]
+    strokes = result.plan.strokes
+    assert len(strokes) == 2
+    sides = [np.median(result.sim.truth_nearest(s.points)[2]) for s in strokes]
+    assert sorted(np.sign(sides)) == [-1, 1] and all(3e-3 < abs(u) < 12e-3 for u in sides)
+    summary = result.truth.summary()
+    assert summary["open_volume_fraction"] <= 0.03, summary
+    assert summary["eps_mean_dense"] <= 0.08, summary
+    assert summary["length_found_fraction"] >= 0.9, summary
     assert summary["spill_mm3"] < 0.02 * summary["groove_volume_mm3"], summary
 
 

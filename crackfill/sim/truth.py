@@ -14,7 +14,9 @@ left on the specimen against the specimen's exact grooves:
   :data:`ACROSS_MARGIN` beyond the groove's edges: (area left open + area above the top
   face) / open area before the fill, all from the exact floor and the deposited thickness;
 * ``length_found_fraction``: the fraction of the true centreline within
-  :data:`FOUND_DISTANCE` (2 mm) of where the nozzle went with the extruder commanded on.
+  :data:`FOUND_DISTANCE` (2 mm) of where the nozzle went with the extruder commanded on, or,
+  across a groove wider than twice :data:`WALL_MARGIN` plus that, within its half width less
+  :data:`WALL_MARGIN` (5 mm): passes side by side on a wide groove run beside its centreline.
 
 Only the simulator knows this; the pipeline never sees it.
 """
@@ -30,7 +32,7 @@ from crackfill.sim.deposition import groove_floor
 from crackfill.sim.specimen import Heightfield, Specimen
 
 __all__ = ["FillTruth", "score_fill", "DENSE_STEP", "ACROSS_MARGIN", "FOUND_DISTANCE",
-           "OPEN", "OVER"]
+           "WALL_MARGIN", "OPEN", "OVER"]
 
 #: Spacing (m) of the dense stations along each true centreline.
 DENSE_STEP = 1e-3
@@ -40,6 +42,8 @@ ACROSS_MARGIN = 4e-3
 #: Distance (m) from the extruding nozzle path within which a true centreline point counts
 #: as found.
 FOUND_DISTANCE = 2e-3
+#: On a wide groove, a path this far (m) or more inside its walls counts as along it.
+WALL_MARGIN = 5e-3
 #: A dense station is "open" when more than this fraction of its section is left open, and
 #: "overfilled" when more than ``OVER`` of it lies above the top face.
 OPEN = 0.10
@@ -124,7 +128,7 @@ def score_fill(specimen: Specimen, surface: Heightfield, *, spill_volume: float,
     on_block = (np.abs(ys)[:, None] <= half[1]) & (np.abs(xs)[None, :] <= half[0])
     post = np.where(on_block, post, 0.0)
 
-    cracks, stations, points, pre, below, above = [], [], [], [], [], []
+    cracks, stations, points, pre, below, above, widths = [], [], [], [], [], [], []
     du = surface.cell / 2
     for i in range(specimen.n_cracks):
         length = specimen.length(i)
@@ -146,6 +150,7 @@ def score_fill(specimen: Specimen, surface: Heightfield, *, spill_volume: float,
         z0 = np.where(inside, np.where(on_block[row, col], floor[row, col], 0.0), 0.0)
         z1 = np.where(inside, post[row, col], 0.0)
         cracks.append(np.full(len(s), i))
+        widths.append(specimen.width(i, s))
         stations.append(s)
         points.append(P)
         pre.append(np.clip(-z0, 0.0, None).sum(axis=1) * du)
@@ -154,8 +159,8 @@ def score_fill(specimen: Specimen, surface: Heightfield, *, spill_volume: float,
     points = np.concatenate(points)
     path = np.asarray(extruding_xy, dtype=float).reshape(-1, 2)
     if len(path):
-        found = cKDTree(path).query(points[:, :2], distance_upper_bound=FOUND_DISTANCE)[0]
-        found = np.isfinite(found)
+        reach = np.maximum(FOUND_DISTANCE, np.concatenate(widths) / 2 - WALL_MARGIN)
+        found = cKDTree(path).query(points[:, :2])[0] <= reach
     else:
         found = np.zeros(len(points), bool)
     return FillTruth(np.concatenate(cracks), np.concatenate(stations), points,
