@@ -110,9 +110,9 @@ def scan_and_refine(route, sensors, station: Station, *, passes: int = 2, tips: 
     A stroke along which the first pass finds no crack is left out with a
     :class:`crackfill.refine.RefineWarning` (the camera proposes, the laser confirms).
     With ``tips``, the laser then walks on past every stroke end that is not at a junction
-    to the crack's own tip (:func:`crackfill.follow.extend_to_tips`); a stroke end at a
+    to the crack's own tip (:func:`crackfill.walk.extend_to_tips`); a stroke end at a
     junction is first carried on to the centreline of the stroke that passes through it
-    (:func:`crackfill.follow.join_at_junctions`), and before that a stroke is led into
+    (:func:`crackfill.walk.join_at_junctions`), and before that a stroke is led into
     each sharp corner along its legs (:func:`crackfill.follow.follow_corners`). After each
     pass, points
     whose line crossed two grooves (at a fork or a sharp corner) follow their own crack
