@@ -11,10 +11,16 @@ the plan. Two run the same way on the same station, seed, sensors and calibratio
 (:data:`METHODS`): ``"crackfill"`` (the default: graph route, laser line across the local
 tangent, the crack followed to its tips, adaptive plan with blends and flow leads) and
 ``"paper"`` (:mod:`crackfill.baseline`).
+
+:func:`run_workflow` is :func:`prepare_run` (capture to calibrate: nothing there depends on
+the speed) then :func:`finish_run` (plan onwards, at one speed). The bench finishes one
+prepared run at each of the paper's speeds, each on a copy (:meth:`Prepared.copy`): the same
+rows as a run from the start at each speed, for one capture, detection and laser stage.
 """
 
 from __future__ import annotations
 
+import copy
 import time
 from collections.abc import Callable
 from contextlib import contextmanager
@@ -35,7 +41,8 @@ from crackfill.station import Station
 from crackfill.urscript.compiler import make_program
 from crackfill.urscript.interpret import interpret
 
-__all__ = ["Method", "METHODS", "RunResult", "run_workflow"]
+__all__ = ["Method", "METHODS", "RunResult", "Prepared", "run_workflow", "prepare_run",
+           "finish_run"]
 
 
 @dataclass(frozen=True)
@@ -192,12 +199,50 @@ def run_workflow(station: Station, *, seed: int = 0, speed: str | float = "adapt
     progress : callable or None
         Called with one line per finished stage.
     """
+    prepared = prepare_run(station, seed=seed, method=method, model=model, sim=sim,
+                           progress=progress)
+    return finish_run(prepared, speed=speed, progress=progress)
+
+
+@dataclass(eq=False)
+class Prepared:
+    """A run up to the plan (:func:`prepare_run`), for :func:`finish_run`.
+
+    Attributes
+    ----------
+    result : RunResult
+        Its capture to calibrate stages done (``speed`` None until :func:`finish_run`);
+        ``result.sim`` is the simulator, in the state those stages left it.
+    sim : _TimedSim
+        The same simulator, with the time spent inside it so far.
+    pipeline_s : float
+        The pipeline's time so far (the simulator's and the calibration's left out).
+    """
+
+    result: RunResult
+    sim: _TimedSim
+    pipeline_s: float
+
+    def copy(self) -> "Prepared":
+        """A deep copy to finish at another speed: its own simulator (random state, surface,
+        robot's last joints) and results. The specimen and its pristine surface are shared:
+        they never change (a deposition makes a new surface), and the simulator's caches
+        know them."""
+        sim = self.result.sim
+        kept = {id(sim.specimen): sim.specimen, id(sim.pristine): sim.pristine}
+        return copy.deepcopy(self, kept)
+
+
+def prepare_run(station: Station, *, seed: int = 0, method: str = "crackfill", model=None,
+                sim=None, progress: Callable[[str], None] | None = print) -> Prepared:
+    """The stages of :func:`run_workflow` before the plan: capture, detect, route, laser and
+    calibrate (the same parameters but ``speed``; none of those stages reads it)."""
     if method not in METHODS:
         raise CrackfillError(f"method {method!r}: choose one of {', '.join(METHODS)}")
     how = METHODS[method]
     sim = sim or SimStation(station, rng=np.random.default_rng(seed))
     timed = _TimedSim(sim)
-    result = RunResult(station, seed, method, speed, sim=sim)
+    result = RunResult(station, seed, method, None, sim=sim)
     stages = _Stages(result, progress, timed)
     pipeline_start = time.perf_counter()
 
@@ -231,6 +276,20 @@ def run_workflow(station: Station, *, seed: int = 0, speed: str | float = "adapt
     # calibration is a job of its own (once per batch of paste), on its own simulated plate:
     # it is not part of the pipeline time
     calibration_s = result.stages[-1].seconds
+    pipeline_s = time.perf_counter() - pipeline_start - timed.seconds - calibration_s
+    return Prepared(result, timed, pipeline_s)
+
+
+def finish_run(prepared: Prepared, *, speed: str | float = "adaptive",
+               progress: Callable[[str], None] | None = print) -> RunResult:
+    """The stages of :func:`run_workflow` from the plan on, at ``speed``, after
+    :func:`prepare_run`; they change ``prepared`` (its simulator fills the specimen): finish
+    a :meth:`Prepared.copy` to finish it at another speed too."""
+    result, timed = prepared.result, prepared.sim
+    sim, station, how = result.sim, result.station, METHODS[result.method]
+    result.speed = speed
+    stages = _Stages(result, progress, timed)
+    start, sim_start = time.perf_counter(), timed.seconds
 
     result.plan = stages.run(
         "plan", lambda: how.plan(result.refined, result.model, station, speed=speed),
@@ -242,7 +301,8 @@ def run_workflow(station: Station, *, seed: int = 0, speed: str | float = "adapt
     stages.done("compile", program.compile_seconds, f"{result.script.count(chr(10))} lines")
     stages.done("check", program.check_seconds, f"{result.check_errors} error(s), "
                 f"{len(result.diagnostics) - result.check_errors} warning(s)")
-    pipeline_s = time.perf_counter() - pipeline_start - timed.seconds - calibration_s
+    pipeline_s = (prepared.pipeline_s + time.perf_counter() - start
+                  - (timed.seconds - sim_start))
 
     result.trajectory, result.motion = stages.run(
         "interpret", lambda: interpret(result.script, station=station, filename="fill.script"),
