@@ -3,8 +3,11 @@ seeds, sensors, noise and calibration (``crackfill bench --out DIR``).
 
 For every specimen and seed the extrusion is calibrated once on the simulated station, then
 each method runs on a fresh simulator with that seed: crackfill's default (adaptive), the
-paper's adaptive mode and the paper's fixed speeds (Table 2). bench.json holds one row per
-run and a summary:
+paper's adaptive mode and the paper's fixed speeds (Table 2). The paper's six runs share
+everything before the plan (capture, detection, route, laser stage; none of it reads the
+speed): that is run once and each speed finishes a copy of it, simulator and random state
+included (:func:`crackfill.workflow.prepare_run`), so each row is the one a run from the
+start would give. bench.json holds one row per run and a summary:
 
 * ``eps_ratio_worst``: the largest, over specimens, of crackfill's mean fill error divided by
   the paper's adaptive mean fill error (each averaged over the seeds);
@@ -19,8 +22,10 @@ run and a summary:
 from __future__ import annotations
 
 import math
+import queue
 import warnings
 from collections.abc import Callable
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -121,14 +126,25 @@ def compare(specimens: list[str], seeds: list[int], *, station: str | None = Non
     clock = _Progress(len(tasks) * len(runs_of), progress)
     if jobs == 1 or len(tasks) * len(runs_of) <= 1:
         runs = []
+
+        def done(k, row):
+            runs.append(row)
+            clock.done(row)
+
         for specimen, seed in tasks:
             model = _calibrate(station, specimen, seed)
-            for method in runs_of:
-                runs.append(_run(station, specimen, seed, method, model))
-                clock.done(runs[-1])
+            for first, end in _groups(runs_of):
+                _run_group(station, specimen, seed, runs_of[first:end], model, done)
     else:
         runs = _run_parallel(tasks, runs_of, station, jobs, clock)
     return {"runs": runs, "summary": _summary(runs)}
+
+
+def _groups(runs_of: list[tuple]) -> list[tuple[int, int]]:
+    """``(first, end)`` of each stretch of :func:`_methods` entries with one method: the runs
+    that share one run up to the plan (:func:`_run_group`)."""
+    starts = [k for k, run in enumerate(runs_of) if k == 0 or run[1] != runs_of[k - 1][1]]
+    return list(zip(starts, starts[1:] + [len(runs_of)]))
 
 
 def _calibrate(station, specimen: str, seed: int):
@@ -141,85 +157,157 @@ def _calibrate(station, specimen: str, seed: int):
     return calibrated_model(load_station(station, specimen=specimen), seed=seed)
 
 
-def _run(station, specimen: str, seed: int, method: tuple, model) -> dict:
-    """One bench.json row: ``method`` (a :func:`_methods` entry) on a fresh simulator."""
+def _run_group(station, specimen: str, seed: int, runs: list[tuple], model,
+               done: Callable[[int, dict], None]) -> None:
+    """The bench.json rows of ``runs`` (:func:`_methods` entries of one method): the stages
+    before the plan once, on a fresh simulator, then each speed on a copy of what they left
+    (the last on the original); ``done(k, row)`` gets each row as it is made.
+
+    Those stages do not read the speed, so each row is the one
+    :func:`crackfill.workflow.run_workflow` from the start on a fresh simulator gives; the
+    warnings they give go into every row.
+    """
     import numpy.random
 
     from crackfill.sim.station import SimStation
     from crackfill.station import load_station
-    from crackfill.workflow import run_workflow
+    from crackfill.workflow import finish_run, prepare_run
 
-    label, name, speed = method
     st = load_station(station, specimen=specimen)
     sim = SimStation(st, rng=numpy.random.default_rng(seed))
-    row = {"specimen": Path(str(specimen)).stem, "seed": seed, "method": label}
+    heads = [{"specimen": Path(str(specimen)).stem, "seed": seed, "method": label}
+             for label, _, _ in runs]
     try:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always", CrackfillWarning)
-            result = run_workflow(st, seed=seed, speed=speed, method=name, model=model,
-                                  sim=sim, progress=None)
-        row["warnings"] = [str(w.message) for w in caught
-                           if issubclass(w.category, CrackfillWarning)]
+        with _kept_warnings() as before_plan:
+            prepared = prepare_run(st, seed=seed, method=runs[0][1], model=model, sim=sim,
+                                   progress=None)
     except CrackfillError as exc:
-        row |= {"eps_mean": None, "eps_median": None, "eps_std": None, "coverage": None,
-                "cycle_s": None, "laser_vs_truth_rms_mm": None, "truth": None,
-                "error": str(exc)}
-    else:
-        fill = result.fill.summary()
-        loc = result.localization
-        row |= {"eps_mean": fill["eps_mean"], "eps_median": fill["eps_median"],
-                "eps_std": fill["eps_std"],
-                "eps_signed_mean": fill["eps_signed_mean"],
-                "coverage": result.coverage,
-                "open_past_ends_mm": sum(e.length for e in result.end_rescans) * 1e3,
-                "cycle_s": result.timing["cycle_s"],
-                "ideal_cycle_s": result.timing["ideal_cycle_s"],
-                "laser_vs_truth_rms_mm": loc["laser_vs_truth_rms_mm"],
-                "rgbd_vs_laser_mean_abs_mm": loc["rgbd_vs_laser_mean_abs_mm"],
-                "truth": result.truth.summary()}
-    return row
+        for k, head in enumerate(heads):
+            done(k, _failed_row(head, exc))
+        return
+    for k, (head, (_, _, speed)) in enumerate(zip(heads, runs)):
+        try:
+            with _kept_warnings() as caught:
+                result = finish_run(prepared.copy() if k < len(runs) - 1 else prepared,
+                                    speed=speed, progress=None)
+        except CrackfillError as exc:
+            done(k, _failed_row(head, exc))
+        else:
+            done(k, _row(head, before_plan + caught, result))
+
+
+@contextmanager
+def _kept_warnings():
+    """The messages of the CrackfillWarnings given inside, each time one is given."""
+    messages = []
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", CrackfillWarning)
+        yield messages
+    messages.extend(str(w.message) for w in caught if issubclass(w.category, CrackfillWarning))
+
+
+def _row(head: dict, messages: list[str], result) -> dict:
+    """One bench.json row of a finished run (:class:`crackfill.workflow.RunResult`)."""
+    fill = result.fill.summary()
+    loc = result.localization
+    return head | {"warnings": messages,
+                   "eps_mean": fill["eps_mean"], "eps_median": fill["eps_median"],
+                   "eps_std": fill["eps_std"],
+                   "eps_signed_mean": fill["eps_signed_mean"],
+                   "coverage": result.coverage,
+                   "open_past_ends_mm": sum(e.length for e in result.end_rescans) * 1e3,
+                   "cycle_s": result.timing["cycle_s"],
+                   "ideal_cycle_s": result.timing["ideal_cycle_s"],
+                   "laser_vs_truth_rms_mm": loc["laser_vs_truth_rms_mm"],
+                   "rgbd_vs_laser_mean_abs_mm": loc["rgbd_vs_laser_mean_abs_mm"],
+                   "truth": result.truth.summary()}
+
+
+def _failed_row(head: dict, exc: CrackfillError) -> dict:
+    return head | {"eps_mean": None, "eps_median": None, "eps_std": None, "coverage": None,
+                   "cycle_s": None, "laser_vs_truth_rms_mm": None, "truth": None,
+                   "error": str(exc)}
+
+
+#: In a worker process of :func:`_run_parallel`: where its rows go as each is made.
+_FINISHED = None
+
+
+def _start_worker(finished) -> None:
+    global _FINISHED
+    _FINISHED = finished
+
+
+def _run_group_in_worker(t: int, first: int, station, specimen: str, seed: int,
+                         runs: list[tuple], model) -> None:
+    """:func:`_run_group`, each row put on the pool's queue as ``(task, method, row)``."""
+    _run_group(station, specimen, seed, runs, model,
+               lambda k, row: _FINISHED.put((t, first + k, row)))
 
 
 def _run_parallel(tasks, runs_of, station, jobs: int, clock: "_Progress") -> list[dict]:
     """:func:`compare`'s loop on ``jobs`` worker processes.
 
-    At most ``jobs`` pieces of work are in flight; a free worker takes a run whose
-    calibration is done before it starts the next calibration, so rows come in from the
-    start. Workers are started with "spawn" (a fresh interpreter: no thread pool of OpenCV
-    or BLAS inherited half-way through a fork).
+    At most ``jobs`` pieces of work are in flight, the longest first: the runs of one method
+    at several speeds (:func:`_run_group`, one task), then a calibration, then a single run,
+    so that single runs fill the last minutes beside the last long piece. Without groups of
+    several runs, a free worker takes a run whose calibration is done before it starts the
+    next calibration, so rows come in from the start. Workers put each row on a queue as it
+    is made (a progress line per run, not per group). Workers are started with "spawn" (a
+    fresh interpreter: no thread pool of OpenCV or BLAS inherited half-way through a fork).
     """
     import concurrent.futures as cf
     import multiprocessing
 
+    groups = _groups(runs_of)
+    sizes = [end - first for first, end in groups]
+    several = max(sizes) > 1
     rows: dict[tuple[int, int], dict] = {}
-    ready: list[tuple[int, int, object]] = []   # (task, method, model) waiting for a worker
+    ready: list[tuple[int, int, object]] = []   # (task, group, model) waiting for a worker
     next_task = 0
     in_flight: dict[cf.Future, tuple] = {}
     context = multiprocessing.get_context("spawn")
-    with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
+    finished_rows = context.Queue()
+
+    def take(item) -> None:
+        t, m, row = item
+        rows[t, m] = row
+        clock.done(row)
+
+    with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=context,
+                                initializer=_start_worker, initargs=(finished_rows,)) as pool:
         try:
             while next_task < len(tasks) or ready or in_flight:
                 while len(in_flight) < jobs and (ready or next_task < len(tasks)):
-                    if ready:
-                        t, m, model = ready.pop(0)
+                    if ready and (sizes[ready[0][1]] > 1 or not several
+                                  or next_task == len(tasks)):
+                        t, g, model = ready.pop(0)
+                        first, end = groups[g]
                         specimen, seed = tasks[t]
-                        future = pool.submit(_run, station, specimen, seed, runs_of[m], model)
-                        in_flight[future] = ("run", t, m)
+                        future = pool.submit(_run_group_in_worker, t, first, station,
+                                             specimen, seed, runs_of[first:end], model)
+                        in_flight[future] = ("runs", t, g)
                     else:
                         specimen, seed = tasks[next_task]
                         future = pool.submit(_calibrate, station, specimen, seed)
                         in_flight[future] = ("calibrate", next_task, None)
                         next_task += 1
-                finished, _ = cf.wait(in_flight, return_when=cf.FIRST_COMPLETED)
+                finished, _ = cf.wait(in_flight, timeout=0.25, return_when=cf.FIRST_COMPLETED)
+                while True:                         # the rows made meanwhile
+                    try:
+                        take(finished_rows.get_nowait())
+                    except queue.Empty:
+                        break
                 for future in sorted(finished, key=lambda f: in_flight[f][1:]):
-                    kind, t, m = in_flight.pop(future)
+                    kind, t, g = in_flight.pop(future)
                     if kind == "calibrate":
                         model = future.result()
-                        ready.extend((t, k, model) for k in range(len(runs_of)))
-                        ready.sort(key=lambda item: item[:2])
+                        ready.extend((t, k, model) for k in range(len(groups)))
+                        ready.sort(key=lambda item: (-sizes[item[1]], item[:2]))
                     else:
-                        rows[t, m] = future.result()
-                        clock.done(rows[t, m])
+                        future.result()             # a worker's own failure comes out here
+                        while any((t, m) not in rows for m in range(*groups[g])):
+                            take(finished_rows.get())   # put before the task returned
         except BaseException:
             for future in in_flight:
                 future.cancel()

@@ -1,12 +1,20 @@
 """The side-by-side bench's bookkeeping: ratios and tables from run rows."""
 
+import json
 import math
 
+import numpy as np
 import pytest
+from conftest import small_station
 
+from crackfill import compare
 from crackfill.cli import main
-from crackfill.compare import CRACKFILL, PAPER, _methods, _summary, table2, table3
+from crackfill.compare import CRACKFILL, PAPER, _groups, _methods, _summary, table2, table3
 from crackfill.errors import CrackfillError
+from crackfill.extrusion import ExtrusionModel
+from crackfill.sim.station import SimStation
+from crackfill.station import load_station
+from crackfill.workflow import finish_run, prepare_run, run_workflow
 
 
 def row(specimen, seed, method, eps, cycle, error=None, open_fraction=0.01):
@@ -73,6 +81,55 @@ def test_method_groups_choose_the_runs():
     assert [m[0] for m in _methods(("crackfill",))] == [CRACKFILL]
     assert [m[0] for m in _methods(("paper",))] == [PAPER]
     assert len(_methods(("paper-fixed",))) == 5 and len(_methods()) == 7
+
+
+def test_the_runs_of_one_method_are_grouped_to_share_the_stages_before_the_plan():
+    assert _groups(_methods()) == [(0, 1), (1, 7)]          # crackfill's; the paper's six
+    assert _groups(_methods(("crackfill", "paper-fixed"))) == [(0, 1), (1, 6)]
+    assert _groups(_methods(("paper",))) == [(0, 1)]
+
+
+SHORT_CRACK = '''name = "short"
+[block]
+size_mm = [160, 120, 40]
+[[crack]]
+id = "short"
+centerline_mm = [[-35, 0], [35, 0]]
+shape = "V"
+width_mm = 10
+depth_mm = 8
+'''
+
+
+def test_speeds_finished_from_one_run_up_to_the_plan_give_the_rows_of_runs_from_the_start(
+        tmp_path):
+    path = small_station(tmp_path, SHORT_CRACK)
+    station = load_station(path)
+    # a model as calibrated (its rows are only read by the paper's adaptive speeds)
+    model = ExtrusionModel("flow", {"Q": 919e-9}, {"Q": 0.0}, 0.006, 0.030, source="given")
+    runs = [("paper 10 mm/s", "paper", 0.010), ("paper 20 mm/s", "paper", 0.020)]
+    shared = []
+    compare._run_group(str(path), tmp_path / "small_specimen.toml", 1, runs, model,
+                       lambda k, row: shared.append((k, row)))
+    alone = []
+    for label, method, speed in runs:
+        with compare._kept_warnings() as caught:
+            result = run_workflow(station, seed=1, speed=speed, method=method, model=model,
+                                  sim=SimStation(station, rng=np.random.default_rng(1)),
+                                  progress=None)
+        alone.append(compare._row({"specimen": "small_specimen", "seed": 1, "method": label},
+                                  caught, result))
+    assert [k for k, _ in shared] == [0, 1]
+    assert json.dumps([row for _, row in shared]) == json.dumps(alone)
+    assert alone[0]["cycle_s"] > alone[1]["cycle_s"] and not alone[0].get("error")
+
+    # a finish fills its copy's simulator and draws from its copy's random state only
+    prepared = prepare_run(station, seed=1, method="paper", model=model, progress=None)
+    sim, state = prepared.result.sim, prepared.result.sim.rng.bit_generator.state
+    finished = finish_run(prepared.copy(), speed=0.010, progress=None)
+    assert finished.sim is not sim and finished.sim.surface is not sim.surface
+    assert sim.rng.bit_generator.state == state and sim.surface is sim.pristine
+    assert not sim.deposits and prepared.result.plan is None
 
 
 def test_specimens_are_chosen_by_folder_file_or_shipped_name(tmp_path):
