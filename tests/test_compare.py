@@ -191,3 +191,18 @@ def test_two_processes_write_the_same_bench_json_as_one():
     for jobs in (1, 2):
         assert [line[:5] for line in lines[jobs]] == ["[1/2]", "[2/2]"]
         assert lines[jobs][-1].endswith("about 0 s left)")
+
+
+@pytest.mark.slow
+def test_two_processes_share_the_stages_before_the_plan_as_one_does(tmp_path):
+    path = small_station(tmp_path, SHORT_CRACK)
+    lines = {1: [], 2: []}
+    benches = {jobs: compare.compare([tmp_path / "small_specimen.toml"], [0], station=str(path),
+                                     methods=("crackfill", "paper-fixed"), jobs=jobs,
+                                     progress=lines[jobs].append) for jobs in (2, 1)}
+    assert json.dumps(benches[1]) == json.dumps(benches[2])
+    assert [r["method"] for r in benches[2]["runs"]] == [m[0] for m in _methods(
+        ("crackfill", "paper-fixed"))]
+    assert benches[2]["summary"]["failed_runs"] == 0
+    for jobs in (1, 2):                     # a line per run as it finishes
+        assert [line[:5] for line in lines[jobs]] == [f"[{k}/6]" for k in range(1, 7)]
