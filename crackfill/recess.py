@@ -19,14 +19,14 @@ surface around it, the space between two cracks or inside a corner does not.
    floors), refitted three times on the points within ``min_depth_mm`` of it;
 3. a pixel is below the surface when it lies between ``min_depth_mm`` and ``max_depth_mm``
    below it (the table beside a block, 40 mm down, is not a floor);
-4. the regions of such pixels outside the mask that are at least ``min_width_mm`` across
-   (a sliver along a narrow crack's outline, from the averaging, is not) and touch the mask
-   and lie below the surface just around them (a ring of 4 mm outside the mask and the
-   other floors, by at least half their median depth: the fit is not trusted far from the
-   crack) and by their own pixels' depth, not only on average (a narrow ridge of surface
-   between two deep grooves is low on average), are added to it, each where it lies at least half its median depth below the
-   surface (where the averaged wall reaches half the step: its true place), and reported
-   with its size and that median depth;
+4. a region of such pixels outside the mask is floor when it touches the mask, is at least
+   ``min_width_mm`` across once cut where it lies less than half its median depth below
+   the surface (the averaged wall's true place is where half the step is reached; what the
+   averaging spread along a narrow crack's outline is a sliver, not a floor), lies below
+   the ring of surface just around it (4 mm outside the mask and the other floors, by at
+   least half its depth: the fit is not trusted far from the crack) and lies below by its
+   own pixels' depth too (a narrow ridge between two deep grooves is low only on
+   average); it is reported with its size and median depth;
 5. holes of the mask so grown (any size) whose median depth below the surface is at least
    half ``min_depth_mm`` are floor too; an island of intact surface inside a closed crack
    is not.
