@@ -16,7 +16,13 @@ and, beside them, ``method``, ``speed``, ``stages`` and ``material`` (may grow).
 
 from __future__ import annotations
 
+import concurrent.futures as cf
 import json
+import multiprocessing
+import os
+from collections.abc import Callable
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -26,10 +32,17 @@ from crackfill.fileio import output_folder, write_atomic
 from crackfill.localize import project
 from crackfill.preview import build_scene, render_page
 from crackfill.refine import save_waypoints
-from crackfill.report.figures import detection_figure
+from crackfill.report.figures import calibration_figure, detection_figure
 from crackfill.report.html import render_html
+from crackfill.report.run_figures import (fill_error_figure, fill_truth_figure,
+                                          filled_surface_figure, path_speed_figure,
+                                          profile_overlay_figure)
 
-__all__ = ["report_dict", "write_run"]
+__all__ = ["report_dict", "write_run", "FIGURE_WORKERS"]
+
+#: Most worker processes the figures are drawn in (fewer on fewer CPUs; none on one CPU or
+#: where processes cannot be forked).
+FIGURE_WORKERS = 4
 
 
 def report_dict(result, *, script_path: str) -> dict:
@@ -63,57 +76,136 @@ def report_dict(result, *, script_path: str) -> dict:
     }
 
 
-def _figures(result) -> dict[str, bytes]:
-    from crackfill.report.run_figures import (fill_error_figure, fill_truth_figure,
-                                              filled_surface_figure, path_speed_figure,
-                                              profile_overlay_figure)
+@dataclass(frozen=True, eq=False)
+class _Figure:
+    """One figure to draw: ``draw(*args, **kwargs)`` gives its PNG bytes; ``travels``: its
+    inputs are small enough to send to a worker process."""
 
+    name: str
+    draw: Callable[..., bytes]
+    args: tuple
+    kwargs: dict = field(default_factory=dict)
+    travels: bool = True
+
+    def png(self) -> bytes:
+        return self.draw(*self.args, **self.kwargs)
+
+
+def _figure_jobs(result) -> list[_Figure]:
+    """The figures of a run, the slowest to draw first (the default run's: 0.3-0.5 s each
+    for the first five, 0.15-0.3 s for the others)."""
     station, sim, det = result.station, result.sim, result.detection
     name = f"{station.name}, seed {result.seed}, {result.method}"
-    T_camera_base = geometry.invert(det.frame.T_base_flange @ station.tool.T_flange_camera)
-    waypoints_rc = [project(geometry.apply(T_camera_base, b.path), det.frame.K)
-                    for b in det.graph.branches]
-    labels = [f"crack {c.id}: {c.length * 1e3:.0f} mm" for c in det.graph.components()]
-    figures = {"detection.png": detection_figure(det.frame.rgb, det.mask, det.graph_image,
-                                                 waypoints_rc, labels, title=name)}
-    truth = [sim.truth_centerline(i) for i in range(sim.specimen.n_cracks)]
-    rgbd = np.concatenate([r.rgbd_points for r in result.refined])
-    figures["path_speed.png"] = path_speed_figure(
-        [(s.points, s.speed) for s in result.plan.strokes], rgbd, truth,
-        title=f"planned path and speed ({name})")
-    arcs, start = [], 0.0
-    for r in result.refined:
-        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(r.points, axis=0), axis=1))])
-        arcs.append(start + s)
-        start += s[-1]
-    figures["fill_error.png"] = fill_error_figure(
-        [(result.method, np.concatenate(arcs), result.fill.eps_signed)],
-        title=f"signed fill error per point ({name})")
-    truth = result.truth
-    figures["fill_truth.png"] = fill_truth_figure(
-        truth.points, truth.status(), truth.eps_signed, truth.s, truth.crack,
-        tuple(sim.specimen.size[:2]),
-        title=f"the fill against the true crack ({name})")
+    hf = sim.surface
+    x, y = hf.coords()
+    fill = hf.fill if hf.fill is not None else np.zeros_like(hf.z)
+    jobs = [_Figure("filled_specimen.png", filled_surface_figure,
+                    (hf.z, fill, (x[0], x[-1], y[0], y[-1])),
+                    {"title": f"after the fill ({name})"}, travels=False)]   # 40 MB in
     pairs = []
     for k, i, pre in result.pre_profiles:
         post = result.post_profiles[k][i]
         offset = sum(len(r.points) for r in result.refined[:k]) + i
         pairs.append((f"stroke {k} point {i}: eps {result.fill.eps[offset]:.3f}",
                       (pre.x, pre.z), (post.x, post.z)))
-    figures["profiles.png"] = profile_overlay_figure(pairs, title="pre- and post-fill profiles")
-    hf = sim.surface
-    x, y = hf.coords()
-    fill = hf.fill if hf.fill is not None else np.zeros_like(hf.z)
-    figures["filled_specimen.png"] = filled_surface_figure(
-        hf.z, fill, (x[0], x[-1], y[0], y[-1]), title=f"after the fill ({name})")
+    jobs.append(_Figure("profiles.png", profile_overlay_figure, (pairs,),
+                        {"title": "pre- and post-fill profiles"}))
+    truth = result.truth
+    jobs.append(_Figure("fill_truth.png", fill_truth_figure,
+                        (truth.points, truth.status(), truth.eps_signed, truth.s, truth.crack,
+                         tuple(sim.specimen.size[:2])),
+                        {"title": f"the fill against the true crack ({name})"}))
+    T_camera_base = geometry.invert(det.frame.T_base_flange @ station.tool.T_flange_camera)
+    waypoints_rc = [project(geometry.apply(T_camera_base, b.path), det.frame.K)
+                    for b in det.graph.branches]
+    labels = [f"crack {c.id}: {c.length * 1e3:.0f} mm" for c in det.graph.components()]
+    jobs.append(_Figure("detection.png", detection_figure,
+                        (det.frame.rgb, det.mask, det.graph_image, waypoints_rc, labels),
+                        {"title": name}))
+    true_lines = [sim.truth_centerline(i) for i in range(sim.specimen.n_cracks)]
+    rgbd = np.concatenate([r.rgbd_points for r in result.refined])
+    jobs.append(_Figure("path_speed.png", path_speed_figure,
+                        ([(s.points, s.speed) for s in result.plan.strokes], rgbd, true_lines),
+                        {"title": f"planned path and speed ({name})"}))
     if result.model is not None and result.model.rows:
-        try:
-            from crackfill.report.figures import calibration_figure
-        except ImportError:
-            calibration_figure = None
-        if calibration_figure is not None:
-            figures["calibration.png"] = calibration_figure(result.model)
-    return figures
+        jobs.append(_Figure("calibration.png", calibration_figure, (result.model,)))
+    arcs, start = [], 0.0
+    for r in result.refined:
+        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(r.points, axis=0), axis=1))])
+        arcs.append(start + s)
+        start += s[-1]
+    jobs.append(_Figure("fill_error.png", fill_error_figure,
+                        ([(result.method, np.concatenate(arcs), result.fill.eps_signed)],),
+                        {"title": f"signed fill error per point ({name})"}))
+    return jobs
+
+
+#: The order the figures are written in (and report.html lists the folder in).
+_ORDER = ("detection.png", "path_speed.png", "fill_error.png", "fill_truth.png",
+          "profiles.png", "filled_specimen.png", "calibration.png")
+
+
+def _workers(processes: int | None) -> int:
+    """Worker processes to draw in: ``processes`` (None: one per CPU this process may use,
+    at most FIGURE_WORKERS), none on one CPU or where a process cannot be forked."""
+    if processes is None:
+        cpus = (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+                else os.cpu_count() or 1)
+        processes = min(cpus, FIGURE_WORKERS)
+    if processes < 2 or "fork" not in multiprocessing.get_all_start_methods():
+        return 0
+    return processes
+
+
+def _figures(result, *, processes: int | None = None,
+             meanwhile: Callable[[], object] = lambda: None) -> tuple[dict[str, bytes], object]:
+    """The run's figures ``{file name: PNG bytes}`` and what ``meanwhile()`` returns.
+
+    Worker processes (:func:`_workers`) and this one draw the figures at once, the slowest
+    first, each taking the next when it is done; this process runs ``meanwhile`` (the
+    preview) first and draws the figures whose inputs are too large to send. On one CPU
+    all of it is done here, one after the other. A figure's bytes depend only on its
+    inputs: the same in any process, and the dict is in the same order. The workers are
+    forked (they start in milliseconds, with matplotlib already imported) and only draw,
+    with matplotlib and numpy: no OpenCV or network runs in them, whose thread pools a
+    fork could catch half-way (crackfill.compare spawns its workers for that reason). A
+    worker that dies leaves its figures to this process; an error in a figure comes out
+    here as it would without workers.
+    """
+    jobs = _figure_jobs(result)
+    workers = min(_workers(processes), sum(job.travels for job in jobs))
+    if not workers:
+        extra = meanwhile()
+        drawn = {job.name: job.png() for job in jobs}
+        return {name: drawn[name] for name in _ORDER if name in drawn}, extra
+    todo, away, drawn = list(jobs), {}, {}
+    context = multiprocessing.get_context("fork")
+    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+        def feed():
+            """Give each idle worker the next figure that travels."""
+            while sum(not f.done() for _, f in away.values()) < workers:
+                job = next((j for j in todo if j.travels), None)
+                if job is None:
+                    return
+                todo.remove(job)
+                try:
+                    away[job.name] = (job, pool.submit(job.draw, *job.args, **job.kwargs))
+                except BrokenProcessPool:
+                    todo.append(job)            # drawn here below
+                    return
+
+        feed()
+        extra = meanwhile()
+        while todo:
+            job = todo.pop(0)
+            drawn[job.name] = job.png()
+            feed()
+        for name, (job, future) in away.items():
+            try:
+                drawn[name] = future.result()
+            except BrokenProcessPool:           # its worker died (killed): drawn here
+                drawn[name] = job.png()
+    return {name: drawn[name] for name in _ORDER if name in drawn}, extra
 
 
 def write_run(result, out) -> list[Path]:
@@ -124,10 +216,9 @@ def write_run(result, out) -> list[Path]:
     Returns the paths in ``out``."""
     out = Path(out)
     report = report_dict(result, script_path=str(out / "fill.script"))
-    figures = _figures(result)
-    preview = render_page(build_scene(result.script, station=result.station,
-                                      filename=str(out / "fill.script"), plan=result.plan,
-                                      run=result))
+    figures, preview = _figures(result, meanwhile=lambda: render_page(build_scene(
+        result.script, station=result.station, filename=str(out / "fill.script"),
+        plan=result.plan, run=result)))
     model = result.model
     extra = {
         "mode": result.speed if isinstance(result.speed, str)
