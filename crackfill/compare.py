@@ -5,9 +5,9 @@ For every specimen and seed the extrusion is calibrated once on the simulated st
 each method runs on a fresh simulator with that seed: crackfill's default (adaptive), the
 paper's adaptive mode and the paper's fixed speeds (Table 2). The paper's six runs share
 everything before the plan (capture, detection, route, laser stage; none of it reads the
-speed): that is run once and each speed finishes a copy of it, simulator and random state
-included (:func:`crackfill.workflow.prepare_run`), so each row is the one a run from the
-start would give. bench.json holds one row per run and a summary:
+speed): a process runs that once and finishes each speed on a copy of it, simulator and
+random state included (:func:`crackfill.workflow.prepare_run`), so each row is the one a
+run from the start would give. bench.json holds one row per run and a summary:
 
 * ``eps_ratio_worst``: the largest, over specimens, of crackfill's mean fill error divided by
   the paper's adaptive mean fill error (each averaged over the seeds);
@@ -22,7 +22,7 @@ start would give. bench.json holds one row per run and a summary:
 from __future__ import annotations
 
 import math
-import queue
+import os
 import warnings
 from collections.abc import Callable
 from contextlib import contextmanager
@@ -126,15 +126,14 @@ def compare(specimens: list[str], seeds: list[int], *, station: str | None = Non
     clock = _Progress(len(tasks) * len(runs_of), progress)
     if jobs == 1 or len(tasks) * len(runs_of) <= 1:
         runs = []
-
-        def done(k, row):
-            runs.append(row)
-            clock.done(row)
-
         for specimen, seed in tasks:
             model = _calibrate(station, specimen, seed)
             for first, end in _groups(runs_of):
-                _run_group(station, specimen, seed, runs_of[first:end], model, done)
+                group = runs_of[first:end]
+                prepared = _prepare(station, specimen, seed, group[0][1], model)
+                for run in group:
+                    runs.append(_finish(prepared, specimen, seed, run))
+                    clock.done(runs[-1])
     else:
         runs = _run_parallel(tasks, runs_of, station, jobs, clock)
     return {"runs": runs, "summary": _summary(runs)}
@@ -142,7 +141,7 @@ def compare(specimens: list[str], seeds: list[int], *, station: str | None = Non
 
 def _groups(runs_of: list[tuple]) -> list[tuple[int, int]]:
     """``(first, end)`` of each stretch of :func:`_methods` entries with one method: the runs
-    that share one run up to the plan (:func:`_run_group`)."""
+    that share one run up to the plan (:func:`_prepare`)."""
     starts = [k for k, run in enumerate(runs_of) if k == 0 or run[1] != runs_of[k - 1][1]]
     return list(zip(starts, starts[1:] + [len(runs_of)]))
 
@@ -157,57 +156,53 @@ def _calibrate(station, specimen: str, seed: int):
     return calibrated_model(load_station(station, specimen=specimen), seed=seed)
 
 
-def _run_group(station, specimen: str, seed: int, runs: list[tuple], model,
-               done: Callable[[int, dict], None]) -> None:
-    """The bench.json rows of ``runs`` (:func:`_methods` entries of one method): the stages
-    before the plan once, on a fresh simulator, then each speed on a copy of what they left
-    (the last on the original); ``done(k, row)`` gets each row as it is made.
-
-    Those stages do not read the speed, so each row is the one
-    :func:`crackfill.workflow.run_workflow` from the start on a fresh simulator gives; the
-    warnings they give go into every row.
-    """
+def _prepare(station, specimen: str, seed: int, method: str, model) -> tuple:
+    """The run of ``method`` up to the plan on a fresh simulator
+    (:func:`crackfill.workflow.prepare_run`), for :func:`_finish` at each speed: ``(prepared
+    or the CrackfillError it raised, the messages of the CrackfillWarnings it gave)``."""
     import numpy.random
 
     from crackfill.sim.station import SimStation
     from crackfill.station import load_station
-    from crackfill.workflow import finish_run, prepare_run
+    from crackfill.workflow import prepare_run
 
     st = load_station(station, specimen=specimen)
     sim = SimStation(st, rng=numpy.random.default_rng(seed))
-    heads = [{"specimen": Path(str(specimen)).stem, "seed": seed, "method": label}
-             for label, _, _ in runs]
     try:
-        with _kept_warnings() as before_plan:
-            prepared = prepare_run(st, seed=seed, method=runs[0][1], model=model, sim=sim,
+        with _kept_warnings() as messages:
+            prepared = prepare_run(st, seed=seed, method=method, model=model, sim=sim,
                                    progress=None)
     except CrackfillError as exc:
-        for k, head in enumerate(heads):
-            done(k, _failed_row(head, exc))
-        return
-    for k, (head, (_, _, speed)) in enumerate(zip(heads, runs)):
-        try:
-            with _kept_warnings() as caught:
-                result = finish_run(prepared.copy() if k < len(runs) - 1 else prepared,
-                                    speed=speed, progress=None)
-        except CrackfillError as exc:
-            done(k, _failed_row(head, exc))
-        else:
-            done(k, _row(head, before_plan + caught, result))
+        return exc, []
+    return prepared, messages
 
 
-@contextmanager
-def _kept_warnings():
-    """The messages of the CrackfillWarnings given inside, each time one is given."""
-    messages = []
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", CrackfillWarning)
-        yield messages
-    messages.extend(str(w.message) for w in caught if issubclass(w.category, CrackfillWarning))
+def _finish(prepared: tuple, specimen: str, seed: int, method: tuple) -> dict:
+    """One bench.json row: ``method`` (a :func:`_methods` entry) from the plan on, on a copy
+    of what :func:`_prepare` gave (which stays as it was, for the next speed).
+
+    The stages before the plan do not read the speed, so the row is the one
+    :func:`crackfill.workflow.run_workflow` from the start on a fresh simulator gives; the
+    warnings those stages gave are in it.
+    """
+    from crackfill.workflow import finish_run
+
+    label, _, speed = method
+    head = {"specimen": Path(str(specimen)).stem, "seed": seed, "method": label}
+    before_plan, messages = prepared
+    if isinstance(before_plan, CrackfillError):
+        return _failed_row(head, before_plan)
+    try:
+        with _kept_warnings() as caught:
+            result = finish_run(before_plan.copy(), speed=speed, progress=None)
+    except CrackfillError as exc:
+        return _failed_row(head, exc)
+    return _row(head, messages + caught, result)
 
 
 def _row(head: dict, messages: list[str], result) -> dict:
-    """One bench.json row of a finished run (:class:`crackfill.workflow.RunResult`)."""
+    """The bench.json row of a finished run (:class:`crackfill.workflow.RunResult`) that gave
+    the warnings ``messages``."""
     fill = result.fill.summary()
     loc = result.localization
     return head | {"warnings": messages,
@@ -229,85 +224,100 @@ def _failed_row(head: dict, exc: CrackfillError) -> dict:
                    "error": str(exc)}
 
 
-#: In a worker process of :func:`_run_parallel`: where its rows go as each is made.
-_FINISHED = None
+@contextmanager
+def _kept_warnings():
+    """The messages of the CrackfillWarnings given inside, each time one is given."""
+    messages = []
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", CrackfillWarning)
+        yield messages
+    messages.extend(str(w.message) for w in caught if issubclass(w.category, CrackfillWarning))
 
 
-def _start_worker(finished) -> None:
-    global _FINISHED
-    _FINISHED = finished
+#: In a worker process of :func:`_run_parallel`: the run up to the plan it made last, under
+#: its group's key (one pool per comparison, so a key names one group).
+_PREPARED: dict = {}
 
 
-def _run_group_in_worker(t: int, first: int, station, specimen: str, seed: int,
-                         runs: list[tuple], model) -> None:
-    """:func:`_run_group`, each row put on the pool's queue as ``(task, method, row)``."""
-    _run_group(station, specimen, seed, runs, model,
-               lambda k, row: _FINISHED.put((t, first + k, row)))
+def _run_in_worker(group: tuple, station, specimen: str, seed: int, method: tuple,
+                   model) -> tuple[dict, int]:
+    """:func:`_finish` in a worker process, from the run up to the plan this worker made
+    last when that was ``group``'s, else from a new one (kept instead); and the worker's
+    process id."""
+    if group not in _PREPARED:
+        _PREPARED.clear()
+        _PREPARED[group] = _prepare(station, specimen, seed, method[1], model)
+    return _finish(_PREPARED[group], specimen, seed, method), os.getpid()
+
+
+def _calibrate_in_worker(station, specimen: str, seed: int) -> tuple[object, int]:
+    return _calibrate(station, specimen, seed), os.getpid()
 
 
 def _run_parallel(tasks, runs_of, station, jobs: int, clock: "_Progress") -> list[dict]:
     """:func:`compare`'s loop on ``jobs`` worker processes.
 
-    At most ``jobs`` pieces of work are in flight, the longest first: the runs of one method
-    at several speeds (:func:`_run_group`, one task), then a calibration, then a single run,
-    so that single runs fill the last minutes beside the last long piece. Without groups of
-    several runs, a free worker takes a run whose calibration is done before it starts the
-    next calibration, so rows come in from the start. Workers put each row on a queue as it
-    is made (a progress line per run, not per group). Workers are started with "spawn" (a
-    fresh interpreter: no thread pool of OpenCV or BLAS inherited half-way through a fork).
+    At most ``jobs`` pieces of work are in flight. A worker keeps the run up to the plan it
+    made last (:func:`_run_in_worker`), so a free worker takes, in this order: a run of the
+    group it keeps (the paper's next speed, without its capture, detection and laser stage
+    again); a run of a group no other worker keeps; the next calibration; a run of another
+    worker's group (in the last minutes: it makes that group's run up to the plan again).
+    Rows come in from the start, and the rows do not depend on which worker made them.
+    Workers are started with "spawn" (a fresh interpreter: no thread pool of OpenCV or BLAS
+    inherited half-way through a fork).
     """
     import concurrent.futures as cf
     import multiprocessing
 
-    groups = _groups(runs_of)
-    sizes = [end - first for first, end in groups]
-    several = max(sizes) > 1
+    group_of = [g for g, (first, end) in enumerate(_groups(runs_of)) for _ in range(first, end)]
     rows: dict[tuple[int, int], dict] = {}
-    ready: list[tuple[int, int, object]] = []   # (task, group, model) waiting for a worker
+    ready: list[tuple[int, int, object]] = []   # (task, method, model) waiting for a worker
+    kept: dict[int, tuple[int, int]] = {}       # worker's pid -> (task, group) it keeps
+    free: list[int] = []                        # pids of the workers without work
     next_task = 0
     in_flight: dict[cf.Future, tuple] = {}
+
+    def pick(pid) -> int | None:
+        """Where in ``ready`` the next run of worker ``pid`` is (None: the next calibration)."""
+        mine = kept.get(pid)
+        others = {group for p, group in kept.items() if p != pid}
+        groups = [(t, group_of[m]) for t, m, _ in ready]
+        for wanted in (lambda group: group == mine, lambda group: group not in others):
+            found = next((i for i, group in enumerate(groups) if wanted(group)), None)
+            if found is not None:
+                return found
+        return None if next_task < len(tasks) else 0
+
     context = multiprocessing.get_context("spawn")
-    finished_rows = context.Queue()
-
-    def take(item) -> None:
-        t, m, row = item
-        rows[t, m] = row
-        clock.done(row)
-
-    with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=context,
-                                initializer=_start_worker, initargs=(finished_rows,)) as pool:
+    with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
         try:
             while next_task < len(tasks) or ready or in_flight:
                 while len(in_flight) < jobs and (ready or next_task < len(tasks)):
-                    if ready and (sizes[ready[0][1]] > 1 or not several
-                                  or next_task == len(tasks)):
-                        t, g, model = ready.pop(0)
-                        first, end = groups[g]
+                    pid = free.pop(0) if free else None     # None: one not started yet
+                    i = pick(pid)
+                    if i is not None:
+                        t, m, model = ready.pop(i)
                         specimen, seed = tasks[t]
-                        future = pool.submit(_run_group_in_worker, t, first, station,
-                                             specimen, seed, runs_of[first:end], model)
-                        in_flight[future] = ("runs", t, g)
+                        future = pool.submit(_run_in_worker, (t, group_of[m]), station,
+                                             specimen, seed, runs_of[m], model)
+                        in_flight[future] = ("run", t, m)
                     else:
                         specimen, seed = tasks[next_task]
-                        future = pool.submit(_calibrate, station, specimen, seed)
+                        future = pool.submit(_calibrate_in_worker, station, specimen, seed)
                         in_flight[future] = ("calibrate", next_task, None)
                         next_task += 1
-                finished, _ = cf.wait(in_flight, timeout=0.25, return_when=cf.FIRST_COMPLETED)
-                while True:                         # the rows made meanwhile
-                    try:
-                        take(finished_rows.get_nowait())
-                    except queue.Empty:
-                        break
+                finished, _ = cf.wait(in_flight, return_when=cf.FIRST_COMPLETED)
                 for future in sorted(finished, key=lambda f: in_flight[f][1:]):
-                    kind, t, g = in_flight.pop(future)
+                    kind, t, m = in_flight.pop(future)
+                    value, pid = future.result()
+                    free.append(pid)
                     if kind == "calibrate":
-                        model = future.result()
-                        ready.extend((t, k, model) for k in range(len(groups)))
-                        ready.sort(key=lambda item: (-sizes[item[1]], item[:2]))
+                        ready.extend((t, k, value) for k in range(len(runs_of)))
+                        ready.sort(key=lambda item: item[:2])
                     else:
-                        future.result()             # a worker's own failure comes out here
-                        while any((t, m) not in rows for m in range(*groups[g])):
-                            take(finished_rows.get())   # put before the task returned
+                        rows[t, m] = value
+                        kept[pid] = (t, group_of[m])
+                        clock.done(rows[t, m])
         except BaseException:
             for future in in_flight:
                 future.cancel()

@@ -14,7 +14,7 @@ from crackfill.errors import CrackfillError
 from crackfill.extrusion import ExtrusionModel
 from crackfill.sim.station import SimStation
 from crackfill.station import load_station
-from crackfill.workflow import finish_run, prepare_run, run_workflow
+from crackfill.workflow import run_workflow
 
 
 def row(specimen, seed, method, eps, cycle, error=None, open_fraction=0.01):
@@ -108,9 +108,13 @@ def test_speeds_finished_from_one_run_up_to_the_plan_give_the_rows_of_runs_from_
     # a model as calibrated (its rows are only read by the paper's adaptive speeds)
     model = ExtrusionModel("flow", {"Q": 919e-9}, {"Q": 0.0}, 0.006, 0.030, source="given")
     runs = [("paper 10 mm/s", "paper", 0.010), ("paper 20 mm/s", "paper", 0.020)]
-    shared = []
-    compare._run_group(str(path), tmp_path / "small_specimen.toml", 1, runs, model,
-                       lambda k, row: shared.append((k, row)))
+    prepared = compare._prepare(str(path), tmp_path / "small_specimen.toml", 1, "paper", model)
+    sim = prepared[0].result.sim
+    state = sim.rng.bit_generator.state
+    shared = [compare._finish(prepared, "small_specimen", 1, run) for run in runs]
+    # each finish filled a copy's simulator and drew from a copy's random state
+    assert sim.rng.bit_generator.state == state and sim.surface is sim.pristine
+    assert not sim.deposits and prepared[0].result.plan is None
     alone = []
     for label, method, speed in runs:
         with compare._kept_warnings() as caught:
@@ -119,17 +123,9 @@ def test_speeds_finished_from_one_run_up_to_the_plan_give_the_rows_of_runs_from_
                                   progress=None)
         alone.append(compare._row({"specimen": "small_specimen", "seed": 1, "method": label},
                                   caught, result))
-    assert [k for k, _ in shared] == [0, 1]
-    assert json.dumps([row for _, row in shared]) == json.dumps(alone)
+    assert json.dumps(shared) == json.dumps(alone)
     assert alone[0]["cycle_s"] > alone[1]["cycle_s"] and not alone[0].get("error")
 
-    # a finish fills its copy's simulator and draws from its copy's random state only
-    prepared = prepare_run(station, seed=1, method="paper", model=model, progress=None)
-    sim, state = prepared.result.sim, prepared.result.sim.rng.bit_generator.state
-    finished = finish_run(prepared.copy(), speed=0.010, progress=None)
-    assert finished.sim is not sim and finished.sim.surface is not sim.surface
-    assert sim.rng.bit_generator.state == state and sim.surface is sim.pristine
-    assert not sim.deposits and prepared.result.plan is None
 
 
 def test_specimens_are_chosen_by_folder_file_or_shipped_name(tmp_path):
