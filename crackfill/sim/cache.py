@@ -15,11 +15,12 @@ On disk (:func:`disk_cached`), in the user's cache folder (``$XDG_CACHE_HOME/cra
 default ``~/.cache/crackfill``; safe to delete at any time): results of whole simulated jobs,
 such as the extrusion model a calibration on the simulated plate gives (pickled), and what a
 new simulator of a station builds before its first frame, the same in every run: the
-specimen's pristine heightfield (:meth:`~crackfill.sim.specimen.Specimen.heightfield`, about
-50 MB on the default grid, 1 s to build), the renderer's rasters (160 MB, 0.5 s), texture
-(20 MB, 0.15 s) and table texture (4 MB, 0.3 s). Those are kept ``mapped``: their arrays are written out of the pickle, each
-aligned in the file, and read back as read-only views of the file mapped into memory (no
-copy; the pages come from the system's file cache as they are touched), in milliseconds.
+specimen's pristine heightfield (:meth:`~crackfill.sim.specimen.Specimen.heightfield`, 54 MB
+on the default grid, 1 s to build), the renderer's rasters (168 MB, 0.5 s), texture (22 MB,
+0.15 s) and table texture (4 MB, 0.3 s). Those are kept ``mapped``: their arrays are written
+apart from the pickle, each aligned in the file, and read back as read-only views of the
+file mapped into memory (no copy; the pages come from the system's file cache as they are
+touched), in milliseconds.
 
 A result is keyed by everything it is made from: the job's inputs (the station, the files it
 reads, the seed; a surface's content key), crackfill's own code and templates, and the
@@ -29,8 +30,8 @@ kept; an entry that cannot be read is built again.
 
 The folder is bounded: after each write the entries least recently used (each read touches
 its file's time) are deleted until all of them together hold at most :data:`DISK_BUDGET`
-bytes (1 GiB: the default station's mapped entries are 235 MB, so a few specimens'
-worth stay). Deleting an entry another process has mapped is safe: its pages live until that
+bytes (1 GiB: the default station's mapped entries are 250 MB, so a few specimens' worth
+stay). Deleting an entry another process has mapped is safe: its pages live until that
 process lets them go.
 """
 
