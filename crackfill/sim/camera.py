@@ -27,8 +27,9 @@ Every ray is intersected with the plane of the top face (z = 0) and with the tab
 Per heightfield (cached by ``id``; heightfields are immutable; a pristine one also by its
 content, :mod:`crackfill.sim.cache`, for the next simulator of the station, and on disk for
 the next run), distance rasters say how far each cell is from anything that is not flat top
-face, or not flat table. A ray whose plane hit lies farther from such cells than the ray (or the segment from the hit to the second imager)
-travels horizontally across the band of heights of the heightfield is finished in closed form
+face, or not flat table. A ray whose plane hit lies farther from such cells than the ray (or
+the segment from the hit to the second imager) travels horizontally across the band of
+heights of the heightfield is finished in closed form
 (with a first-order correction for the surface roughness); so is a table ray that passes
 nowhere over the bounding box of the block. Only the rest (near grooves, filler and the
 block's edges, a few per cent of a top-down frame) is marched: jumps over tiles whose dilated
