@@ -20,22 +20,27 @@ Fitting (:func:`fit_models`, :func:`fit`)
 -----------------------------------------
 Rows with the same speed are merged first (pooled mean and standard deviation of all their
 profiles); the mean area must then fall strictly with speed, or the data are refused. Both
-models are least-squares fits of the rows' mean areas, each row weighing the same (as the
-paper's Fig. 12 does): residuals are areas, so the two fits are judged on one scale.
+models are least-squares fits of ``log A`` against ``log v``, each row weighing the same: a
+residual is a relative error, so the fast end of the range (small beads, where narrow cracks
+are laid) counts as much as the slow end, and the two fits are judged on one scale. This is
+the fit the paper's ``A = 1143 v^-1.093`` is: its Table 1 gives ``1142.4 v^-1.0926`` here
+(a least-squares fit of the areas themselves, dominated by the large slow beads, gave
+``1200.7 v^-1.1156`` and missed the fast end by several per cent).
 
-* ``flow``: linear in ``Q``: ``Q = sum(A_i / v_i) / sum(1 / v_i^2)``, with variance
-  ``s^2 / sum(1 / v_i^2)``; at least 2 speeds.
-* ``power``: Gauss-Newton (:func:`scipy.optimize.curve_fit`) on ``A_mm2 = c_mm2 *
-  v_mm_s^-p`` from the straight line through ``log A`` against ``log v``; the covariance is
-  curve_fit's, scaled by ``s^2``. At least 3 speeds. ``param_std["c"]`` is ``c`` times the
-  relative uncertainty of ``c_mm2``, so the model file reports ``c_mm2 +- its std`` (``c`` and
-  ``p`` are strongly correlated; the std of ``c`` in other units differs).
+* ``flow``: ``log A = log Q - log v``: ``Q`` is the geometric mean of ``A_i v_i``, its
+  relative standard deviation ``s / sqrt(n)``; at least 2 speeds.
+* ``power``: ``log A_mm2 = log c_mm2 - p log v_mm_s``, the straight line through the rows,
+  with the usual standard deviations of its slope and intercept. At least 3 speeds.
+  ``param_std["c"]`` is ``c`` times the relative uncertainty of ``c_mm2``, so the model file
+  reports ``c_mm2 +- its std`` (``c`` and ``p`` are strongly correlated; the std of ``c`` in
+  other units differs).
 
-``s = sqrt(RSS / (n - k))`` is the residual standard error of a fit with ``k`` parameters to
-``n`` speeds. The model with the smaller ``s`` is kept (the flow law on a tie): the power law's
-second parameter has to lower the residual sum of squares by more than the share of one
-degree of freedom to win (the adjusted-R^2 rule). ``ExtrusionModel.residual_rms`` is the
-plain ``sqrt(RSS / n)``.
+``s = sqrt(RSS / (n - k))`` (of the log residuals, a relative error) is the residual
+standard error of a fit with ``k`` parameters to ``n`` speeds. The model with the smaller
+``s`` is kept (the flow law on a tie): the power law's second parameter has to lower the
+residual sum of squares by more than the share of one degree of freedom to win (the
+adjusted-R^2 rule). The residuals reported (:attr:`CalibrationFit.residuals`) and
+``ExtrusionModel.residual_rms`` (``sqrt(RSS / n)``) are areas: measured minus model.
 
 The procedure that measures the rows is :mod:`crackfill.strips`; on the simulated station,
 :func:`crackfill.sim.calibration.calibrate_on_sim`.
@@ -44,12 +49,10 @@ The procedure that measures the rows is :mod:`crackfill.strips`; on the simulate
 from __future__ import annotations
 
 import math
-import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import OptimizeWarning, curve_fit
 
 from crackfill.errors import CrackfillError
 from crackfill.extrusion import MODEL_KINDS, CalibrationRow, ExtrusionModel
@@ -154,7 +157,8 @@ class CalibrationFit:
     residuals : dict
         ``kind -> (n,) array``: measured mean area minus model area at each row, m^2.
     stderr : dict
-        ``kind -> sqrt(RSS / (n - k))``, m^2 (the selection criterion).
+        ``kind -> sqrt(RSS / (n - k))`` of the log residuals, a relative error (the
+        selection criterion).
     note : str
         Why the chosen model won, or why there is no alternative.
     """
@@ -176,39 +180,31 @@ class CalibrationFit:
 
 
 def _fit_flow(v, A):
-    x = 1.0 / v
-    sxx = float(np.dot(x, x))
-    Q = float(np.dot(x, A) / sxx)
-    r = A - Q * x
+    """Flow law in log space: params, std (SI), area residuals (SI), s (relative)."""
+    y = np.log(A * v)
+    Q = math.exp(float(y.mean()))
     dof = len(v) - 1
-    rss = float(np.dot(r, r))
-    s2 = rss / dof
-    return {"Q": Q}, {"Q": math.sqrt(s2 / sxx)}, r, math.sqrt(s2)
+    s = math.sqrt(float(np.sum((y - y.mean()) ** 2)) / dof)
+    return {"Q": Q}, {"Q": Q * s / math.sqrt(len(v))}, A - Q / v, s
 
 
 def _fit_power(v, A):
-    """Power law in mm and mm/s: params (SI), std (see the module notes), residuals (SI), s."""
-    v_mm, A_mm = v * 1e3, A * 1e6
-    slope, intercept = np.polyfit(np.log(v_mm), np.log(A_mm), 1)
-
-    def model(vv, c, p):
-        return c * vv ** -p
-
-    def jac(vv, c, p):
-        f = vv ** -p
-        return np.column_stack([f, -c * f * np.log(vv)])
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", OptimizeWarning)
-        (c_mm, p), cov = curve_fit(model, v_mm, A_mm, p0=(math.exp(intercept), -slope),
-                                   jac=jac, maxfev=2000)
-    std = np.sqrt(np.diag(cov))
-    if not (np.all(np.isfinite(std)) and c_mm > 0 and p > 0):
-        raise ValueError(f"c_mm2 = {c_mm:g}, p = {p:g} with std {std}")
+    """Power law in log space, in mm and mm/s: params (SI), std (see the module notes),
+    area residuals (SI), s (relative)."""
+    x, y = np.log(v * 1e3), np.log(A * 1e6)
+    n = len(v)
+    sxx = float(np.sum((x - x.mean()) ** 2))
+    slope = float(np.sum((x - x.mean()) * (y - y.mean())) / sxx)
+    intercept = float(y.mean() - slope * x.mean())
+    r_log = y - (intercept + slope * x)
+    s = math.sqrt(float(np.dot(r_log, r_log)) / (n - 2))
+    p, c_mm = -slope, math.exp(intercept)
+    if not (math.isfinite(c_mm) and p > 0):
+        raise ValueError(f"c_mm2 = {c_mm:g}, p = {p:g}")
+    p_std = s / math.sqrt(sxx)
+    log_c_std = s * math.sqrt(1.0 / n + x.mean() ** 2 / sxx)
     c = c_mm * 1e-6 * 1e3 ** -p
-    r = A - c * v ** -p
-    s = math.sqrt(float(np.dot(r, r)) / (len(v) - 2))
-    return {"c": c, "p": float(p)}, {"c": c * std[0] / c_mm, "p": float(std[1])}, r, s
+    return {"c": c, "p": p}, {"c": c * log_c_std, "p": p_std}, A - c * v ** -p, s
 
 
 def fit_models(rows: Sequence[CalibrationRow], *, source: str = "") -> CalibrationFit:
@@ -263,13 +259,13 @@ def fit_models(rows: Sequence[CalibrationRow], *, source: str = "") -> Calibrati
         try:
             params, std, r_power, s_power = _fit_power(v, A)
         except (RuntimeError, ValueError, CrackfillError) as exc:
-            note = f"flow law: the power law did not converge ({exc})"
+            note = f"flow law: the power law could not be fitted ({exc})"
         else:
             power = model("power", params, std, r_power)
             residuals["power"], stderr["power"] = r_power, s_power
             better = "power law" if s_power < s_flow else "flow law"
-            note = (f"{better}: residual standard error {s_power * 1e6:.3f} mm^2 ({n - 2} dof) "
-                    f"for the power law, {s_flow * 1e6:.3f} mm^2 ({n - 1} dof) for the flow law")
+            note = (f"{better}: residual standard error {s_power:.2%} ({n - 2} dof) for the "
+                    f"power law, {s_flow:.2%} ({n - 1} dof) for the flow law")
     if power is not None and stderr["power"] < stderr["flow"]:
         return CalibrationFit(power, flow, merged, residuals, stderr, note)
     return CalibrationFit(flow, power, merged, residuals, stderr, note)

@@ -64,7 +64,13 @@ def test_the_paper_table_prefers_the_power_law():
     A = np.array([r.area_mean for r in result.rows])
     np.testing.assert_allclose(result.residuals["power"], A - model.area(v))
     np.testing.assert_allclose(result.residuals["flow"], A - result.alternative.area(v))
-    assert result.alternative.params["Q"] * 1e9 == pytest.approx(946, abs=1)  # Table 1's A*v
+    # the flow law's Q is the geometric mean of Table 1's A*v (917 mm^3/s: 968 at 6 mm/s to
+    # 866 at 20 mm/s)
+    assert result.alternative.params["Q"] == pytest.approx(np.exp(np.mean(np.log(A * v))))
+    assert result.alternative.params["Q"] * 1e9 == pytest.approx(917, abs=1)
+    # the paper's own fit, reproduced: A = 1143 v^-1.093
+    assert d["params"]["c_mm2"] == pytest.approx(1143, abs=1)
+    assert d["params"]["p"] == pytest.approx(1.093, abs=5e-4)
     assert "power law" in result.note and "dof" in result.note
 
 
