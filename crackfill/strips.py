@@ -9,8 +9,10 @@ constant speed, the extruder is switched off at its end and the nozzle waits the
 flow has died away before it rises and travels to the next strip. The ends are left out: the
 laser line, across the strip, scans its middle ``scan_length`` every ``scan_spacing``, and
 :func:`crackfill.profile.analyze` measures the area above the surface of each profile. The
-mean and standard deviation per speed make Table 1. :func:`strips_script` writes the same
-program as URScript for a real robot.
+mean and standard deviation per speed make Table 1. :func:`strips_script` writes the program
+as URScript; a real robot runs it, and :func:`run_strips` runs it through the interpreter
+(:func:`crackfill.urscript.interpret.interpret`, the one time law of the fill's programs too)
+on whatever executes trajectories (the simulator).
 
 The rows are fitted by :mod:`crackfill.calibrate`; on the simulated station the plate and
 the run are :mod:`crackfill.sim.calibration`'s.
@@ -33,11 +35,12 @@ from crackfill.extrusion import CalibrationRow, ExtrusionModel
 from crackfill.profile import ProfileMeasurement, analyze, read_profiles_csv
 from crackfill.trajectory import Trajectory
 
-__all__ = ["Strip", "StripProgram", "StripMeasurement", "CalibrationRun", "surface_pose",
-           "check_speeds", "strip_layout", "check_layout", "strip_program", "strip_joints",
+__all__ = ["Strip", "StripMeasurement", "CalibrationRun", "surface_pose",
+           "check_speeds", "strip_layout", "check_layout", "strip_joints",
            "scan_poses", "MIN_ROW_PROFILES", "measure_strip", "run_strips", "profiles_csv",
            "speed_file_name", "load_strip_profiles", "rows_from_profiles", "strips_script"]
 from crackfill.urscript.compiler import compile_calibration
+from crackfill.urscript.interpret import interpret
 
 
 @dataclass(frozen=True, eq=False)
@@ -163,98 +166,6 @@ def _time_to(distance: float, v: float, a: float) -> float:
     if distance <= ramp:
         return math.sqrt(2.0 * distance / a)
     return v / a + (distance - ramp) / v
-
-
-def _linear(P0, P1, v: float, a: float, t0: float, ramp_samples: int = 6):
-    """Samples (t, P) after ``t0`` of a straight move from rest to rest: trapezoidal speed
-    (triangular when too short to reach ``v``)."""
-    P0, P1 = np.asarray(P0, float), np.asarray(P1, float)
-    D = float(np.linalg.norm(P1 - P0))
-    if D == 0.0:
-        return np.zeros(0), np.zeros((0, 3))
-    t_acc = v / a
-    d_acc = 0.5 * a * t_acc ** 2
-    if 2 * d_acc > D:
-        t_acc = math.sqrt(D / a)
-        d_acc = 0.5 * D
-        v = a * t_acc
-    t_cruise = (D - 2 * d_acc) / v
-    T = 2 * t_acc + t_cruise
-    ramp = np.linspace(0.0, t_acc, ramp_samples + 1)[1:]
-    times = np.concatenate([ramp, [t_acc + t_cruise] if t_cruise > 0 else [],
-                            t_acc + t_cruise + ramp])
-    times = np.unique(np.clip(times, 0.0, T))
-
-    def s(t):
-        return np.where(t < t_acc, 0.5 * a * t ** 2,
-                        np.where(t <= t_acc + t_cruise, d_acc + v * (t - t_acc),
-                                 D - 0.5 * a * (T - t) ** 2))
-
-    frac = np.clip(s(times) / D, 0.0, 1.0)
-    return t0 + times, P0 + frac[:, None] * (P1 - P0)
-
-
-@dataclass(frozen=True, eq=False)
-class StripProgram:
-    """The timed tool path that prints all the strips in one run.
-
-    ``trajectory`` starts with the nozzle above the first strip's start (at clearance);
-    ``t_on[i]`` and ``t_off[i]`` are when strip ``i``'s extruder was commanded on and off,
-    ``t_start[i]`` when the nozzle moved off along it. Moves between strips are straight
-    lines at clearance here (the robot program of :func:`strips_script` moves there with a
-    ``movej``; the extruder is off and the flow has died away by then).
-    """
-
-    trajectory: Trajectory
-    strips: tuple[Strip, ...]
-    t_on: np.ndarray
-    t_start: np.ndarray
-    t_off: np.ndarray
-
-
-def strip_program(station, strips: Sequence[Strip]) -> StripProgram:
-    """One trajectory printing every strip: down, extruder on, wait ``lead``, along the strip
-    at its speed, extruder off, wait ``dwell``, up to clearance, straight to the next."""
-    cfg = station.calibration
-    a = _accel(station)
-    travel = min(cfg.travel_speed, station.tcp_speed_max)
-    z = surface_pose(station)[:3, 2]
-    up = (cfg.clearance - cfg.print_height) * z
-    t_list = [np.zeros(1)]
-    P_list = [(strips[0].T_base_start[:3, 3] + up)[None, :]]
-    t_on, t_start, t_off = [], [], []
-
-    def go(P, v):
-        t, Q = _linear(P_list[-1][-1], P, v, a, float(t_list[-1][-1]))
-        if len(t):
-            t_list.append(t)
-            P_list.append(Q)
-
-    def wait(duration):
-        if duration > 0:
-            t_list.append(np.array([t_list[-1][-1] + duration]))
-            P_list.append(P_list[-1][-1:].copy())
-
-    for strip in strips:
-        start, end = strip.T_base_start[:3, 3], strip.T_base_end[:3, 3]
-        go(start + up, travel)
-        go(start, travel)
-        t_on.append(float(t_list[-1][-1]))
-        wait(strip.lead)
-        t_start.append(float(t_list[-1][-1]))
-        go(end, strip.speed)
-        t_off.append(float(t_list[-1][-1]))
-        wait(strip.dwell)
-        go(end + up, travel)
-    t = np.concatenate(t_list)
-    P = np.concatenate(P_list)
-    keep = np.concatenate([[True], np.diff(t) > 1e-12])
-    switch_t = np.ravel(np.column_stack([t_on, t_off]))
-    switch_on = np.tile([True, False], len(strips))
-    traj = Trajectory(t=t[keep], P_base_tcp=P[keep], extruder_t=switch_t,
-                      extruder_on=switch_on)
-    return StripProgram(traj, tuple(strips), np.array(t_on), np.array(t_start),
-                        np.array(t_off))
 
 
 def _flange(station, T_base_tcp):
@@ -423,14 +334,16 @@ def measure_strip(profiles, *, speed: float, label: str = "") -> StripMeasuremen
 
 @dataclass(frozen=True, eq=False)
 class CalibrationRun:
-    """A calibration carried out: the strips, their program, profiles, Table 1 and the fit.
+    """A calibration carried out: the strips, their program and its timed trajectory, the
+    profiles, Table 1 and the fit.
 
     ``executed`` is what the cell's ``execute`` returned (the simulator's
     :class:`~crackfill.sim.deposition.Deposit`, with the run's true flow ``q_run``).
     """
 
     strips: tuple[Strip, ...]
-    program: StripProgram
+    script: str                 # the program that printed them (:func:`strips_script`)
+    trajectory: Trajectory      # its motion and extruder timeline, as the interpreter times it
     profiles: tuple[tuple, ...]
     measurements: tuple[StripMeasurement, ...]
     fit: CalibrationFit
@@ -472,10 +385,12 @@ def run_strips(station, cell, speeds: Sequence[float] | None = None, *,
     """
     say = progress or (lambda line: None)
     strips = check_layout(station, speeds)
-    program = strip_program(station, strips)
-    say(f"printing {len(strips)} strips in one program ({program.trajectory.duration:.1f} s of "
+    # the program a robot would get, timed by the interpreter as the fill's is: one time law
+    script = strips_script(station, speeds)
+    trajectory, _ = interpret(script, station=station, filename="calibration_strips.script")
+    say(f"printing {len(strips)} strips in one program ({trajectory.duration:.1f} s of "
         f"robot time): " + ", ".join(f"{s.speed * 1e3:g}" for s in strips) + " mm/s")
-    executed = cell.execute(program.trajectory)
+    executed = cell.execute(trajectory)
     profiles, measurements = [], []
     seed = None
     for strip in strips:
@@ -491,8 +406,8 @@ def run_strips(station, cell, speeds: Sequence[float] | None = None, *,
             f"{row.area_mean * 1e6:.2f} +- {row.area_std * 1e6:.2f} mm^2"
             + (f" ({failed} without a bead)" if failed else ""))
     result = fit_models([m.row for m in measurements], source=source)
-    return CalibrationRun(strips, program, tuple(profiles), tuple(measurements), result,
-                          executed)
+    return CalibrationRun(strips, script, trajectory, tuple(profiles), tuple(measurements),
+                          result, executed)
 
 
 #: File name of a strip's profiles: ``speed_<mm/s>.csv`` (``speed_6.csv``, ``speed_7.5.csv``).

@@ -20,7 +20,10 @@ from crackfill.cli import main
 from crackfill.errors import CrackfillError
 from crackfill.extrusion import CalibrationRow, ExtrusionModel
 from crackfill.sim import calibration as sim_calibration
+from crackfill.sim.calibration import plate_station
+from crackfill.sim.station import SimStation
 from crackfill.station import load_station
+from crackfill.urscript.interpret import interpret
 
 #: The paper's Table 1 (speed mm/s, mean area mm^2, std mm^2).
 PAPER = [(6, 165.764, 18.44), (8, 111.977, 10.807), (10, 91.448, 8.111), (15, 63.561, 7.003),
@@ -223,31 +226,43 @@ def test_strips_lie_side_by_side_with_steady_flow_over_the_scans(station):
         np.testing.assert_allclose(s.T_base_start[:3, 2], -T[:3, 2], atol=1e-12)
         assert len(s.scan_x) == 11
         np.testing.assert_allclose(s.scan_x[[0, -1]], [-0.05, 0.05], atol=1e-12)
-    program = calstrips.strip_program(station, strips)
-    traj = program.trajectory
+    # the program a robot gets, timed by the interpreter (what the simulated calibration runs)
+    traj = interpret(calstrips.strips_script(station), station=station)[0]
+    t_on, t_off = on_off(traj)
+    assert len(t_on) == len(strips)
     settle = ex.dead_time + cfg.settle_lags * ex.lag
+    P = np.linalg.solve(T, np.column_stack([traj.P_base_tcp, np.ones(len(traj.t))]).T)[:3].T
     for i, s in enumerate(strips):
         # on early enough: dead time + settle_lags lags before the first scanned point
-        P = np.linalg.solve(T, np.column_stack([traj.P_base_tcp, np.ones(len(traj.t))]).T)[:3].T
-        along = (traj.t >= program.t_start[i]) & (traj.t <= program.t_off[i])
+        along = (traj.t >= t_on[i]) & (traj.t <= t_off[i])
         x, t = P[along, 0], traj.t[along]
-        t_first = np.interp(s.scan_x[0], x, t)
-        assert t_first - program.t_on[i] >= settle - 1e-9
+        moving = np.flatnonzero(x > x[0] + 1e-9)
+        t_start = t[moving[0] - 1]
+        t_first = np.interp(s.scan_x[0], x[moving[0] - 1:], t[moving[0] - 1:])
+        assert t_first - t_on[i] >= settle - 2e-3
         if s.lead > 0:
-            assert t_first - program.t_on[i] == pytest.approx(settle, abs=1e-9)
+            assert t_first - t_on[i] == pytest.approx(settle, abs=2e-3)   # the 2 ms ticks
         # constant speed over the strip's middle
         middle = (x > -0.07) & (x < 0.07)
         speed = np.diff(x[middle]) / np.diff(t[middle])
-        np.testing.assert_allclose(speed, s.speed, rtol=1e-9)
+        np.testing.assert_allclose(speed, s.speed, rtol=1e-6)
         # off at its end, resting there for the dwell
-        assert program.t_off[i] - program.t_start[i] > cfg.strip_length / s.speed
+        assert t_off[i] - t_start > cfg.strip_length / s.speed
         assert s.dwell == pytest.approx(settle)
     on = traj.extruder_command(traj.t)
-    assert traj.extruder_on.tolist() == [True, False] * len(strips)
     assert not on[-1]
     # the extruder is off whenever the nozzle is up
     height = P[:, 2]
     assert not np.any(on & (height > cfg.print_height + 1e-9))
+
+
+def on_off(traj):
+    """The times the extruder was switched on and off, one pair per strip."""
+    states = np.asarray(traj.extruder_on, dtype=bool)
+    t = np.asarray(traj.extruder_t, dtype=float)
+    rises = np.flatnonzero(states[1:] & ~states[:-1]) + 1
+    falls = np.flatnonzero(~states[1:] & states[:-1]) + 1
+    return t[rises], t[falls]
 
 
 def test_layout_errors_name_the_setting(station):
@@ -314,9 +329,8 @@ def test_emitted_script_prints_every_strip_and_ends_with_the_extruder_off(statio
     assert "v=0.012000)" in other and other.count("movej(") == 3
 
 
-def test_emitted_script_passes_the_checker_and_runs_the_strip_program(station):
+def test_emitted_script_passes_the_checker_and_is_what_the_simulated_calibration_runs(station):
     from crackfill.urscript.check import check
-    from crackfill.urscript.interpret import interpret
 
     text = calstrips.strips_script(station)
     # no error, and no warning either (TCP speed of the movej, extruder on at the end, ...)
@@ -324,17 +338,30 @@ def test_emitted_script_passes_the_checker_and_runs_the_strip_program(station):
              if d.severity in ("error", "warning")]
     assert not found, found
     traj = interpret(text, station=station, filename="strips.script")[0]
-    program = calstrips.strip_program(station, calstrips.strip_layout(station))
-    # the extruder is on for as long in the program as in the trajectory the simulator ran
-    starts = np.flatnonzero(traj.extruder_on[:-1])
-    on = traj.extruder_t[starts + 1] - traj.extruder_t[starts]
-    assert not traj.extruder_on[-1]
-    np.testing.assert_allclose(on, program.t_off - program.t_on, rtol=0.01)
+
+    class Cell:                     # records what run_strips executes; profiles of a plate
+        def __init__(self):
+            self.sim = SimStation(plate_station(station), rng=np.random.default_rng(0))
+            self.ran = []
+
+        def execute(self, trajectory):
+            self.ran.append(trajectory)
+            return self.sim.execute(trajectory)
+
+        def profile(self, T):
+            return self.sim.profile(T)
+
+    cell = Cell()
+    run = calstrips.run_strips(plate_station(station), cell)
+    assert run.script == calstrips.strips_script(plate_station(station))
+    (ran,) = cell.ran
+    for name in ("t", "P_base_tcp", "extruder_t", "extruder_on"):
+        np.testing.assert_array_equal(getattr(ran, name), getattr(run.trajectory, name))
     # and the nozzle runs along each strip at its speed
+    t_on, t_off = on_off(traj)
     T = calstrips.surface_pose(station)
     P = (np.column_stack([traj.P_base_tcp, np.ones(len(traj.t))]) @ np.linalg.inv(T).T)[:, :3]
-    for k, strip in zip(starts, program.strips):
-        t0, t1 = traj.extruder_t[k], traj.extruder_t[k + 1]
+    for t0, t1, strip in zip(t_on, t_off, calstrips.strip_layout(station)):
         middle = (traj.t > t0) & (traj.t < t1) & (np.abs(P[:, 0]) < 0.06)
         speed = np.diff(P[middle, 0]) / np.diff(traj.t[middle])
         np.testing.assert_allclose(speed, strip.speed, rtol=1e-3)
@@ -370,9 +397,10 @@ def test_simulated_calibration_recovers_the_flow_of_the_run(sim_run, station):
     assert run.fit.models["flow"].params["Q"] == pytest.approx(q_run, rel=0.03)
     assert model.source.startswith("crackfill calibrate: simulated")
     # one program, one flow: every strip switched on and off once
-    assert len(run.program.trajectory.extruder_t) == 2 * len(rows)
+    t_on, t_off = on_off(run.trajectory)
+    assert len(t_on) == len(t_off) == len(rows)
     assert run.executed.deposited_volume == pytest.approx(
-        q_run * float(np.sum(run.program.t_off - run.program.t_on)), rel=0.02)
+        q_run * float(np.sum(t_off - t_on)), rel=0.02)
     # the beads lie on the plate, none in its groove, and the laser was aimed at each
     assert run.executed.volume_in_grooves == 0.0 and run.executed.volume_off_specimen == 0.0
     for m in run.measurements:
