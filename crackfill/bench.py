@@ -8,8 +8,10 @@ default station and <= 2 s on the largest specimen.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
+import tempfile
 import time
 import warnings
 
@@ -157,10 +159,27 @@ def bench_specimen_mesh(name: str = "straight_horizontal", *, resolution: float 
     return {"specimen": name, "triangles": len(F), "vertices": len(V), "seconds": best}
 
 
+@contextlib.contextmanager
+def _empty_disk_cache():
+    """The simulator's disk cache (:mod:`crackfill.sim.cache`) in an empty temporary folder:
+    a build is timed as a build, not as a read of what an earlier run kept."""
+    before = os.environ.get("XDG_CACHE_HOME")
+    with tempfile.TemporaryDirectory(prefix="crackfill-bench-") as folder:
+        os.environ["XDG_CACHE_HOME"] = folder
+        try:
+            yield
+        finally:
+            if before is None:
+                del os.environ["XDG_CACHE_HOME"]
+            else:
+                os.environ["XDG_CACHE_HOME"] = before
+
+
 def bench_deposit() -> dict:
     """Seconds for a 160 mm straight pass at 10 mm/s over the default specimen.
 
-    Returns ``heightfield_s`` (building the 0.1 mm grid, once per specimen), ``deposit_s``
+    Returns ``heightfield_s`` (building the 0.1 mm grid, once per specimen, the disk cache
+    empty), ``deposit_s``
     (one :func:`deposit` with a warm cache), ``first_deposit_s`` (with the groove cache cold),
     ``steps`` (time steps simulated) and ``slump_deposit_s`` (the same pass 30 mm beside the
     groove, where all of it slumps on the surface).
@@ -168,9 +187,10 @@ def bench_deposit() -> dict:
     st = load_station()
     sp = load_specimen("straight_horizontal")
     T = st.specimen.T_base_specimen
-    t0 = time.perf_counter()
-    hf = sp.heightfield()
-    t1 = time.perf_counter()
+    with _empty_disk_cache():
+        t0 = time.perf_counter()
+        hf = sp.heightfield()
+        t1 = time.perf_counter()
     speed = 0.010
     t = np.linspace(0.0, 0.160 / speed, 1601)
     P = np.column_stack([-0.080 + speed * t, np.zeros_like(t), np.full_like(t, 0.005)])
@@ -230,20 +250,22 @@ def bench_render(repeats: int = 3) -> dict:
     The camera looks straight down at the centre of the top face. Returns a dict with
     ``mean_s`` and ``max_s`` (seconds per 1920x1080 frame: rgb + depth + mask, noise on, after
     a first frame), ``first_frame_s`` (the first frame of the heightfield, which also builds
-    its helper rasters and textures), ``width``, ``height`` and ``repeats``. Prints nothing.
+    its helper rasters and textures: with an empty disk cache, unless this process holds
+    them already), ``width``, ``height`` and ``repeats``. Prints nothing.
     """
     station = load_station()
     if station.specimen.file is not None:
         specimen = load_specimen(station.specimen.file)
     else:
         specimen = specimen_from_table(station.specimen.inline, source=str(station.source))
-    hf = specimen.heightfield()
     cam = station.camera
     T = looking_down(np.zeros(3), standoff=0.45)
     rng = np.random.default_rng(0)
-    start = time.perf_counter()
-    render(hf, T, cam, rng=rng)
-    first = time.perf_counter() - start
+    with _empty_disk_cache():
+        hf = specimen.heightfield()
+        start = time.perf_counter()
+        render(hf, T, cam, rng=rng)
+        first = time.perf_counter() - start
     times = []
     for _ in range(max(int(repeats), 1)):
         start = time.perf_counter()
