@@ -70,6 +70,19 @@ def update_golden(request) -> bool:
     return bool(request.config.getoption("--update-golden"))
 
 
+#: A specimen with one short straight V crack (70 mm), for quick end-to-end runs.
+SHORT_CRACK = '''name = "short"
+[block]
+size_mm = [160, 120, 40]
+[[crack]]
+id = "short"
+centerline_mm = [[-35, 0], [35, 0]]
+shape = "V"
+width_mm = 10
+depth_mm = 8
+'''
+
+
 #: Lines of the default station that make its camera half-resolution (quicker detection).
 HALF_CAMERA = (("width = 1920", "width = 960"), ("height = 1080", "height = 540"),
                ("fx = 1375.0", "fx = 687.5"), ("fy = 1375.0", "fy = 687.5"),

@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import small_station
+from conftest import SHORT_CRACK, small_station
 
 from crackfill import compare
 from crackfill.cli import main
@@ -87,18 +87,6 @@ def test_the_runs_of_one_method_are_grouped_to_share_the_stages_before_the_plan(
     assert _groups(_methods()) == [(0, 1), (1, 7)]          # crackfill's; the paper's six
     assert _groups(_methods(("crackfill", "paper-fixed"))) == [(0, 1), (1, 6)]
     assert _groups(_methods(("paper",))) == [(0, 1)]
-
-
-SHORT_CRACK = '''name = "short"
-[block]
-size_mm = [160, 120, 40]
-[[crack]]
-id = "short"
-centerline_mm = [[-35, 0], [35, 0]]
-shape = "V"
-width_mm = 10
-depth_mm = 8
-'''
 
 
 def test_speeds_finished_from_one_run_up_to_the_plan_give_the_rows_of_runs_from_the_start(

@@ -9,24 +9,14 @@ from crackfill.cli import main
 # every test shares one `crackfill run` (6-10 s)
 pytestmark = pytest.mark.slow
 
-SMALL = '''
-[[crack]]
-id = "short"
-centerline_mm = [[-35, 0], [35, 0]]
-shape = "V"
-width_mm = 10
-depth_mm = 8
-'''
-
-
 @pytest.fixture(scope="module")
 def small_run(tmp_path_factory):
     """The bench station with a 70 mm crack, a half-resolution camera and three speeds."""
-    from conftest import HALF_CAMERA, small_station
+    from conftest import HALF_CAMERA, SHORT_CRACK, small_station
 
     folder = tmp_path_factory.mktemp("small")
     station = small_station(
-        folder, 'name = "short"\n[block]\nsize_mm = [160, 120, 40]\n' + SMALL,
+        folder, SHORT_CRACK,
         replace=HALF_CAMERA + (("speeds_mm_s = [6, 8, 10, 15, 20, 30]",
                                 "speeds_mm_s = [6, 10, 20, 30]"),))
     out = folder / "out"
