@@ -218,10 +218,9 @@ def _side_by_side(stroke, source, target, model, cfg, name: str):
     ``1/n`` of the section (in layers where that is more than one pass at ``v_min`` lays),
     cover a crack ``W`` wide where ``n`` beads are at least ``W`` wide together; but never
     so many that a pass lays less than one at ``v_max`` (it would overfill: a
-    :class:`PlanWarning` says so). Pass ``j``
-    runs ``(j - (n - 1) / 2) W / n`` to the side of the centreline (``W`` each point's
-    measured width). Returns the offsets, (n, points) m: one row of zeros for one pass, and
-    for a model or stroke without widths.
+    :class:`PlanWarning` says so). Pass ``j`` runs ``(j - (n - 1) / 2) W / n`` to the side
+    of the centreline (``W`` each point's measured width). Returns the offsets, (n, points)
+    m: one row of zeros for one pass, and for a model or stroke without widths.
 
     Raises
     ------
