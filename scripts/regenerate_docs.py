@@ -12,7 +12,7 @@ temporary folder (nothing in the checkout changes until every command has succee
   specimen's frame: docs/figures/simulation.png and detection.png;
 - the 3D preview of the run, photographed in Debian's chromium (docs/figures/preview_arm.png)
   when Playwright and /usr/bin/chromium are there;
-- with ``--bench``: ``crackfill bench --out`` on the shipped specimens, seeds 0-2 (about 10
+- with ``--bench``: ``crackfill bench --out`` on the shipped specimens, seeds 0-2 (about 8
   minutes with ``--jobs 2`` on a 2-core machine): docs/bench.md's table.
 
 A block is the text between ``<!-- generated: NAME -->`` and ``<!-- end: NAME -->`` in a page;
