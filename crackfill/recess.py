@@ -56,6 +56,7 @@ MIN_WIDTH_MM = 6.0
 SMOOTH_MM = 4.0
 _FIT_STEP = 4             # the surface is fitted on every 4th pixel of every 4th row
 _RANSAC_TRIALS = 200
+_RANSAC_SAMPLE = 2000     # points a trial is scored on
 _RANSAC_SEED = 0
 _RING_MM = 4.0            # width of the ring of surface a floor is checked against
 
@@ -104,16 +105,21 @@ def _surface(z: np.ndarray, use: np.ndarray, tolerance: float) -> np.ndarray | N
 
     A, b = terms(r, c), z[rows, cols]
     rng = np.random.default_rng(_RANSAC_SEED)
-    best, inlier = -1, None
+    # the trials are scored on a sample of the points (the largest plane wins on it too)
+    sample = (rng.choice(b.size, _RANSAC_SAMPLE, replace=False) if b.size > _RANSAC_SAMPLE
+              else np.arange(b.size))
+    As, bs = A[sample, :3], b[sample]
+    best, plane = -1, None
     for _ in range(_RANSAC_TRIALS):
-        pick = rng.choice(b.size, 3, replace=False)
+        pick = rng.choice(bs.size, 3, replace=False)
         try:
-            coef = np.linalg.solve(A[pick, :3], b[pick])
+            coef = np.linalg.solve(As[pick], bs[pick])
         except np.linalg.LinAlgError:
             continue
-        fits = np.abs(A[:, :3] @ coef - b) <= tolerance
-        if fits.sum() > best:
-            best, inlier = int(fits.sum()), fits
+        fits = int((np.abs(As @ coef - bs) <= tolerance).sum())
+        if fits > best:
+            best, plane = fits, coef
+    inlier = None if plane is None else np.abs(A[:, :3] @ plane - b) <= tolerance
     for _ in range(3):
         if inlier is None or inlier.sum() < 12:
             return None
@@ -222,7 +228,8 @@ def fill_recesses(mask, depth, *, px_per_mm: float, max_width_mm: float = MAX_WI
     kept = np.flatnonzero(touching)
     depths = np.zeros(n + 1)
     if kept.size:
-        depths[kept] = ndimage.median(below, labels, kept)
+        mine = touching[labels]
+        depths[kept] = ndimage.median(below[mine], labels[mine], kept)
     half = 0.5 * min_width_mm * px_per_mm
     region = _opened(touching[labels] & (below >= 0.5 * depths[labels]), half)
     labels, n = ndimage.label(region, structure=np.ones((3, 3), dtype=bool))
@@ -269,6 +276,8 @@ def _recessed_holes(m: np.ndarray, below: np.ndarray, min_depth_mm: float) -> np
     index = np.flatnonzero(inner)
     keep = np.zeros(n + 1, dtype=bool)
     if index.size:
-        depths = np.atleast_1d(ndimage.median(np.nan_to_num(below, nan=0.0), labels, index))
+        mine = inner[labels]                   # the medians over the holes' pixels only
+        depths = np.atleast_1d(ndimage.median(np.nan_to_num(below[mine], nan=0.0),
+                                              labels[mine], index))
         keep[index[depths >= min_depth_mm]] = True
     return keep[labels]
