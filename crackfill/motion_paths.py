@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-__all__ = ["BLEND_TANGENTIAL", "BLEND_CENTRIPETAL"]
+__all__ = ["BLEND_TANGENTIAL", "BLEND_CENTRIPETAL", "time_to"]
 
 #: Share of a move's acceleration used along the path in a blend, and the centripetal
 #: acceleration allowed on the blend's arc (their squares add to 1).
@@ -73,6 +73,14 @@ def _ramp_t(s, v0, vp, a, t1, t2, d1, d2):
     s3 = s - d1 - d2
     t_dec = t1 + t2 + (vp - np.sqrt(np.maximum(vp ** 2 - 2 * a * s3, 0.0))) / a
     return np.where(s <= d1, t_acc, np.where(s <= d1 + d2, t_cru, t_dec))
+
+
+def time_to(distance: float, length: float, v: float, a: float) -> float:
+    """Seconds a straight move of ``length`` from rest to rest, at ``v`` and ``a``, takes
+    to cover its first ``distance`` (the law :func:`crackfill.motion.run_motion` times a
+    ``movel`` by)."""
+    vp, t1, t2, _, d1, d2 = _trapezoids(np.float64(length), 0.0, 0.0, v, a)
+    return float(_ramp_t(np.float64(distance), 0.0, vp, a, t1, t2, d1, d2))
 
 
 # --------------------------------------------------------------------------------------------

@@ -32,6 +32,7 @@ from crackfill import geometry, kinematics
 from crackfill.calibrate import CalibrationFit, fit_models
 from crackfill.errors import CrackfillError
 from crackfill.extrusion import CalibrationRow, ExtrusionModel
+from crackfill.motion_paths import time_to
 from crackfill.profile import ProfileMeasurement, analyze, read_profiles_csv
 from crackfill.trajectory import Trajectory
 
@@ -150,7 +151,7 @@ def strip_layout(station, speeds: Sequence[float] | None = None) -> tuple[Strip,
         for x in (-0.5 * cfg.strip_length, 0.5 * cfg.strip_length):
             P = geometry.apply(T_base_surface, [x, y, cfg.print_height])
             poses.append(geometry.make_transform(T_base_surface[:3, :3] @ _R_SURFACE_TOOL, P))
-        lead = max(0.0, settle - _time_to(run_in, v, _accel(station)))
+        lead = max(0.0, settle - time_to(run_in, cfg.strip_length, v, _accel(station)))
         strips.append(Strip(i, v, y, poses[0], poses[1], lead, settle, scan_x.copy()))
     return tuple(strips)
 
@@ -158,14 +159,6 @@ def strip_layout(station, speeds: Sequence[float] | None = None) -> tuple[Strip,
 def _accel(station) -> float:
     """TCP acceleration of the calibration's linear moves, m/s^2."""
     return min(station.calibration.accel, station.robot.tcp_accel_max)
-
-
-def _time_to(distance: float, v: float, a: float) -> float:
-    """Time to cover ``distance`` from rest with acceleration ``a`` up to speed ``v``."""
-    ramp = v * v / (2.0 * a)
-    if distance <= ramp:
-        return math.sqrt(2.0 * distance / a)
-    return v / a + (distance - ramp) / v
 
 
 def _flange(station, T_base_tcp):
