@@ -141,3 +141,27 @@ def test_the_material_flows_by_its_true_flow_each_run_scattered_by_flow_cv(write
     cv = station.extruder.flow_cv
     assert abs(runs.mean() / true_flow - 1) < 3 * cv / np.sqrt(20)
     assert 0.5 * cv < runs.std() / true_flow < 1.5 * cv
+
+
+def test_what_a_run_lays_does_not_depend_on_the_profiles_taken_before_it():
+    # the run's flow, its ripple and the robot's offset come from the executor's own stream:
+    # two methods at one seed that scan differently still fill with the same flow (the
+    # default station: noisy sensors, repeatability, flow scatter and ripple)
+    station = load_station()
+    line = SimStation(station, rng=np.random.default_rng(0)).truth_centerline(
+        0, spacing=0.005)
+    P = line[:10] + [0.0, 0.0, 0.002]
+    trajectory = Trajectory(t=np.linspace(0.0, 4.0, len(P)), P_base_tcp=P,
+                            extruder_t=[0.0, 3.5], extruder_on=[True, False])
+    runs = []
+    for scans in (0, 5):
+        sim = SimStation(station, rng=np.random.default_rng(11))
+        for _ in range(scans):
+            sim.profile(laser_flange_pose(station, line[20], yaw=np.pi / 2))
+        runs.append(sim.execute(trajectory))
+    assert runs[0].q_run == runs[1].q_run
+    assert np.array_equal(runs[0].q, runs[1].q)
+    assert np.array_equal(runs[0].heightfield.fill, runs[1].heightfield.fill)
+    # and a second run of the same simulator draws a flow of its own
+    sim = SimStation(station, rng=np.random.default_rng(11))
+    assert sim.execute(trajectory).q_run != sim.execute(trajectory).q_run

@@ -17,7 +17,7 @@ from crackfill.sim.station import SimStation, station_specimen
 from crackfill.strips import CalibrationRun, check_layout, run_strips, strip_layout, surface_pose
 
 __all__ = ["plate_station", "calibrate_on_sim", "calibrated_model", "check_simulated",
-           "PLATE_MARGIN"]
+           "PLATE_MARGIN", "CALIBRATION_STREAM"]
 
 
 def plate_station(station):
@@ -37,11 +37,13 @@ def calibrate_on_sim(station, *, seed: int = 0, speeds: Sequence[float] | None =
                      progress: Callable[[str], None] | None = None) -> CalibrationRun:
     """:func:`run_strips` on the embedded simulator, on the calibration plate.
 
-    The glue the command line and the workflow call (with :func:`check_simulated`); the simulator draws everything from
-    ``default_rng(seed)``.
+    The glue the command line and the workflow call (with :func:`check_simulated`); the
+    plate's simulator draws everything from ``default_rng([seed, CALIBRATION_STREAM])``: not
+    the stream a fill run of the same seed draws from (``default_rng(seed)``), whose flow
+    would otherwise be the calibration's own.
     """
     plate = _plate_checked(station, speeds)   # run_strips checks the rest (check_layout)
-    sim = SimStation(plate, rng=np.random.default_rng(seed))
+    sim = SimStation(plate, rng=np.random.default_rng([seed, CALIBRATION_STREAM]))
     return run_strips(plate, sim, speeds, progress=progress,
                       source=f"crackfill calibrate: simulated {station.name}, seed {seed}")
 
@@ -73,6 +75,9 @@ def _plate_checked(station, speeds):
     _check_on_plate(plate, station_specimen(plate), strip_layout(plate, speeds))
     return plate
 
+
+#: The second word of the calibration simulator's seed (:func:`calibrate_on_sim`).
+CALIBRATION_STREAM = 1
 
 #: Room (m) a strip needs on each side on the plate: half of a 6 mm/s bead.
 PLATE_MARGIN = 0.020

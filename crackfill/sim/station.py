@@ -44,7 +44,10 @@ class SimStation:
     station : Station
         The cell as the pipeline believes it to be.
     rng : numpy.random.Generator
-        Source of every random draw (sensor noise, repeatability, flow of the run).
+        Source of every random draw: the sensors' noise and the robot's repeatability draw
+        from it; each run of the extruder (:meth:`execute`) from a stream spawned from it
+        once (``rng.spawn``), so what a run lays does not depend on how many frames and
+        profiles were taken before it: two methods at one seed fill with the same flow.
     config : SimConfig, optional
         The truth; by default the station's ``[sim]`` table.
 
@@ -62,6 +65,7 @@ class SimStation:
         self.station = station
         self.config = config or sim_config(station)
         self.rng = rng
+        self.run_rng = rng.spawn(1)[0]
         self.specimen = station_specimen(station)
         self.T_base_specimen = station.specimen.T_base_specimen
         self.T_flange_camera_true = station.tool.T_flange_camera @ self.config.T_camera_believed_true
@@ -126,14 +130,14 @@ class SimStation:
         if len(trajectory.t) < 2:
             raise CrackfillError("the trajectory has fewer than two samples: nothing to run")
         sigma = self.config.repeatability / 3.0
-        offset = self.rng.normal(0.0, sigma, 3) if sigma > 0 else np.zeros(3)
+        offset = self.run_rng.normal(0.0, sigma, 3) if sigma > 0 else np.zeros(3)
         moved = Trajectory(t=trajectory.t, P_base_tcp=trajectory.P_base_tcp + offset,
                            extruder_t=trajectory.extruder_t, extruder_on=trajectory.extruder_on)
         result = sim_deposition.deposit(
             self.specimen, self.surface, moved, T_base_specimen=self.T_base_specimen,
             extruder=self.extruder_true, nozzle_diameter=self.station.tool.nozzle_diameter,
             ripple=self.config.flow_ripple, ripple_time=self.config.flow_ripple_time,
-            rng=self.rng,
+            rng=self.run_rng,
         )
         self.surface = result.heightfield
         self.deposits.append(result)
