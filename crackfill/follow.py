@@ -10,14 +10,16 @@ after each pass of :func:`crackfill.refine.refine`).
 * :func:`follow_corners`: a stroke runs into each sharp corner of its crack, not across it;
 * :func:`crackfill.walk.join_at_junctions`: a stroke that ends at a junction ends on the
   centreline of the stroke that passes through it;
-* :func:`lay_junctions_once`: a stroke keeps only the part of its section outside the bands
-  of the strokes filled before it.
+* :func:`lay_sections_once`: each point keeps the share of its section that lies nearer its
+  own stretch of path than any other (a junction, a crossing, a sharp corner's other leg).
 
 The two walks past a stroke's ends are in :mod:`crackfill.walk`, the rest here. What each
 measured against the simulator's truth is in docs/whole_crack.md.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 
@@ -28,7 +30,7 @@ from crackfill.sensors import LaserProfile
 from crackfill.station import Station
 from crackfill.walk import NODE_AGREE, _groove_under, _take
 
-__all__ = ["straighten", "drop_reversals", "follow_corners", "lay_junctions_once",
+__all__ = ["straighten", "drop_reversals", "follow_corners", "lay_sections_once",
            "REVERSAL_TURN"]
 
 
@@ -350,34 +352,47 @@ def _bridge(points: np.ndarray, todo: np.ndarray, good: np.ndarray) -> np.ndarra
     return moved
 
 
-def lay_junctions_once(refined: list[RefinedStroke], sensors,
-                       station: Station) -> list[RefinedStroke]:
-    """Strokes whose areas at a junction count the overlap of two grooves once.
+def lay_sections_once(refined: list[RefinedStroke], sensors,
+                      station: Station) -> list[RefinedStroke]:
+    """Strokes whose areas count every part of the groove once: at a junction, a crossing
+    and a sharp corner.
 
-    Where a branch leaves a crack, the line across one stroke near the node also crosses the
-    other stroke's groove, and both strokes would lay the shared part of the section: the
-    fork gets two to five times its volume. Here every point of a stroke that lies within
-    an earlier stroke's band (its polyline with half its measured width, off its ends) is scanned
-    again, and only the part of its section outside that band stays to fill: the stroke that
-    runs the band's groove first fills the rest: strokes are filled in their order, so a
-    stroke leaves to the strokes before it what lies in their bands (the second stroke
-    through a fork lays only what is left). ``sensors`` has ``profile(T_base_flange)``.
+    A point's laser line reaches across its own crack; near a fork it also crosses the other
+    groove, near a sharp corner the other leg of the same crack, and the bead laid there
+    would fill that part twice (the fork got two to five times its volume, each zig-zag
+    apex +0.2 of its section). Here each part of the groove belongs to the nearest path:
+    of a point's section only what lies nearer to its own two segments than to any other
+    segment of its crack's strokes (its own stroke's other legs included) stays to fill.
+    Points whose line (half the stroke's median measured width either side) reaches nearer
+    to another segment are scanned again and keep that share of their measured section
+    (depth-weighted). Every stretch of groove is then laid by the stroke that runs along it;
+    a straight or gently curved stretch (curvature radius above its half width) keeps its
+    whole section. ``sensors`` has ``profile(T_base_flange)``.
     """
     out = []
     q = None
     for k, stroke in enumerate(refined):
-        others = refined[:k]
-        inside = [_in_band(stroke.points, r) for r in others]
-        todo = np.flatnonzero(np.any(inside, axis=0)) if others else np.zeros(0, int)
-        if not len(todo):
+        mates = [j for j, r in enumerate(refined) if r.component == stroke.component]
+        segments = _segments([refined[j].points for j in mates])
+        mine_k = mates.index(k)
+        widths = stroke.width[np.isfinite(stroke.width)]
+        half = 0.5 * float(np.median(widths)) if len(widths) else 0.0
+        t = tangents(stroke.points)
+        across = np.cross(stroke.normals, t)
+        across /= np.maximum(np.linalg.norm(across, axis=1, keepdims=True), 1e-12)
+        u = np.linspace(-half, half, 2 * _LINE_SAMPLES + 1)
+        todo = [i for i in range(len(stroke.points))
+                if not _own(stroke.points[i] + u[:, None] * across[i], segments, mine_k,
+                            i).all()]
+        if not todo:
             out.append(stroke)
             continue
-        area, reasons = stroke.area.copy(), list(stroke.reasons)
-        t = tangents(stroke.points)
+        share = np.ones(len(stroke.points)) if stroke.share is None else stroke.share.copy()
+        reasons = list(stroke.reasons)
         q = np.asarray(station.robot.home if q is None else q, dtype=float)
         for i in todo:
             T, q = scan_pose(stroke.points[i], stroke.normals[i], t[i], station, q,
-                              f"junction scan of stroke {k} point {i}")
+                              f"section scan of stroke {k} point {i}")
             profile = sensors.profile(T)
             m, _, _ = measure(profile, station)
             if not m.ok:
@@ -385,20 +400,49 @@ def lay_junctions_once(refined: list[RefinedStroke], sensors,
             T_base_laser = T @ station.tool.T_flange_laser
             P = geometry.apply(T_base_laser, np.column_stack([profile.x, np.zeros_like(profile.x),
                                                                profile.z]))
-            theirs = np.any([_in_band(P, r) for r, hit in zip(others, inside) if hit[i]], axis=0)
-            # of this stroke's own section (the line's middle, its own width across), the
-            # part outside their bands: a merged feature's far side is the other crack's
-            widths = stroke.width[np.isfinite(stroke.width)]
-            half = 0.5 * float(np.median(widths)) if len(widths) else np.inf
-            own = np.abs(np.nan_to_num(profile.x, nan=np.inf)) <= half
-            share = _section_share(profile, m, own & ~theirs, within=own)
-            area[i] *= share
+            # of this point's own section (the line's middle, its stroke's width across),
+            # the part nearest its own two segments
+            within = np.abs(np.nan_to_num(profile.x, nan=np.inf)) <= half
+            share[i] *= _section_share(profile, m, within & _own(P, segments, mine_k, i),
+                                       within=within)
             reasons[i] = (reasons[i] + " " if reasons[i] else "") + (
-                f"(at a junction: {share:.0%} of the section is this stroke's)")
-        out.append(RefinedStroke(stroke.points, stroke.rgbd_points, stroke.normals, area,
-                                 stroke.width, stroke.depth, stroke.measured, tuple(reasons),
-                                 stroke.component))
+                f"({share[i]:.0%} of the section is this point's: the rest lies nearer "
+                "another stretch of the crack)")
+        out.append(dataclasses.replace(stroke, reasons=tuple(reasons), share=share))
     return out
+
+
+#: Samples either side of a point's line in the geometric test of :func:`lay_sections_once`.
+_LINE_SAMPLES = 10
+
+
+def _segments(paths: list[np.ndarray]):
+    """The segments of a crack's strokes: starts (M, 3), ends (M, 3), the path (M,) and the
+    index (M,) of each; a one-point path is one segment of no length."""
+    A, B, path, index = [], [], [], []
+    for j, P in enumerate(paths):
+        P = np.asarray(P, dtype=float).reshape(-1, 3)
+        a, b = (P[:-1], P[1:]) if len(P) > 1 else (P, P)
+        A.append(a)
+        B.append(b)
+        path.append(np.full(len(a), j))
+        index.append(np.arange(len(a)))
+    return np.concatenate(A), np.concatenate(B), np.concatenate(path), np.concatenate(index)
+
+
+def _own(X: np.ndarray, segments, path: int, i: int) -> np.ndarray:
+    """Which points (N, 3) lie at least as near point ``i``'s own two segments of path
+    ``path`` as to any other segment (nearest over all of them, feet clamped to the
+    segments)."""
+    A, B, which, index = segments
+    X = np.asarray(X, dtype=float).reshape(-1, 3)
+    AB = B - A
+    length2 = np.maximum(np.einsum("ij,ij->i", AB, AB), 1e-18)
+    w = np.clip(np.einsum("nij,ij->ni", X[:, None] - A[None], AB) / length2, 0.0, 1.0)
+    d = np.linalg.norm(X[:, None] - (A[None] + w[..., None] * AB[None]), axis=2)
+    own = (which == path) & ((index == i - 1) | (index == i))
+    best_own = np.where(own[None, :], d, np.inf).min(axis=1)
+    return best_own <= d.min(axis=1) + 1e-9
 
 
 def _in_band(P: np.ndarray, stroke: RefinedStroke) -> np.ndarray:
@@ -419,6 +463,7 @@ def _in_band(P: np.ndarray, stroke: RefinedStroke) -> np.ndarray:
     widths = stroke.width[np.isfinite(stroke.width)]
     half = 0.5 * float(np.median(widths)) if len(widths) else 0.0
     return d.min(axis=1) <= half
+
 
 
 def _section_share(profile: LaserProfile, m: ProfileMeasurement, mine: np.ndarray,

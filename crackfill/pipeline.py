@@ -17,7 +17,7 @@ from crackfill.recess import Recess, fill_recesses
 from crackfill.crackgraph import CrackGraph
 from crackfill.errors import CrackfillError
 from crackfill.fileio import read_json
-from crackfill.follow import drop_reversals, follow_corners, lay_junctions_once, straighten
+from crackfill.follow import drop_reversals, follow_corners, lay_sections_once, straighten
 from crackfill.refine import (WAYPOINTS_FORMAT, junction_points, load_waypoints, refine,
                               route_scan_poses)
 from crackfill.route import Route, Stroke
@@ -117,9 +117,10 @@ def scan_and_refine(route, sensors, station: Station, *, passes: int = 2, tips: 
     pass, points
     whose line crossed two grooves (at a fork or a sharp corner) follow their own crack
     (:func:`crackfill.follow.straighten`), and a stroke never turns back on itself
-    (:func:`crackfill.follow.drop_reversals`). Last, the points where
-    two strokes' grooves overlap keep only their own part of the section
-    (:func:`crackfill.follow.lay_junctions_once`).
+    (:func:`crackfill.follow.drop_reversals`). Last, the points whose line also crosses
+    groove nearer another stretch of the path (a junction, a crossing, a sharp corner's
+    other leg) keep only their own share of the section to fill
+    (:func:`crackfill.follow.lay_sections_once`).
     Returns the refined strokes of the last pass (:class:`crackfill.refine.RefinedStroke`),
     whose ``rgbd_points`` are still the RGB-D waypoints.
     """
@@ -143,7 +144,7 @@ def scan_and_refine(route, sensors, station: Station, *, passes: int = 2, tips: 
     refined = join_at_junctions(refined, sensors, station, junctions=junctions)
     if tips:
         refined = extend_to_tips(refined, sensors, station, junctions=junctions)
-    return lay_junctions_once(refined, sensors, station)
+    return lay_sections_once(refined, sensors, station)
 
 
 def route_from_refined(refined, method: str = "graph"):

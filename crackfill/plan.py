@@ -8,7 +8,8 @@ from :func:`crackfill.kinematics.track_path`.
 
 How :func:`plan` decides
 ------------------------
-* Material: target area = measured open area x overfill; each segment between two points
+* Material: target area = measured open area x its share (``RefinedStroke.share``: less at
+  junctions and sharp corners) x overfill; each segment between two points
   is laid at the speed that lays the area at its middle (the mean of its two points'), so
   a linearly varying area is laid exactly at every inner point.
 * Range: never outside the calibrated speeds by choice. More than one pass at ``v_min``
@@ -146,7 +147,7 @@ def _clean(stroke, k: int):
     name = f"stroke {k} (crack {stroke.component})"
     P = np.asarray(stroke.points, dtype=float)
     N = np.asarray(stroke.normals, dtype=float)
-    A = np.asarray(stroke.area, dtype=float)
+    A = np.asarray(stroke.own_area, dtype=float)
     n = len(P)
     if P.shape != (n, 3) or N.shape != (n, 3) or A.shape != (n,):
         raise CrackfillError(f"{name}: points {P.shape}, normals {N.shape} and areas {A.shape} "

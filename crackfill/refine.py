@@ -73,6 +73,12 @@ class RefinedStroke:
     reasons : tuple of str
         Why each failed profile failed ("" where measured).
     component : int
+    share : (N,) or None
+        The fraction of each point's section that is its own to fill (None: all of it);
+        less at a junction, a crossing or a sharp corner, where the line also crosses a part
+        of the groove nearer another stretch of the path
+        (:func:`crackfill.follow.lay_sections_once`). The plan lays ``area * share``; the
+        fill error is measured against the whole ``area``, as the line measured it.
     """
 
     points: np.ndarray
@@ -84,6 +90,12 @@ class RefinedStroke:
     measured: np.ndarray
     reasons: tuple[str, ...]
     component: int
+    share: np.ndarray | None = None
+
+    @property
+    def own_area(self) -> np.ndarray:
+        """The area (N,) each point is to fill: ``area * share``."""
+        return self.area if self.share is None else self.area * self.share
 
     def to_dict(self) -> dict:
         return {
@@ -96,6 +108,7 @@ class RefinedStroke:
             "width_m": np.where(np.isfinite(self.width), self.width, None).tolist(),
             "depth_m": np.where(np.isfinite(self.depth), self.depth, None).tolist(),
             "measured": self.measured.tolist(), "reasons": list(self.reasons),
+            **({} if self.share is None else {"share": self.share.tolist()}),
         }
 
     @classmethod
@@ -108,7 +121,8 @@ class RefinedStroke:
         return cls(np.asarray(data["points_m"], float), rgbd,
                    np.asarray(data["normals"], float), arr("area_m2"), arr("width_m"),
                    arr("depth_m"), np.asarray(data["measured"], bool), tuple(data["reasons"]),
-                   int(data["component"]))
+                   int(data["component"]),
+                   np.asarray(data["share"], float) if "share" in data else None)
 
 
 def tangents(points: np.ndarray) -> np.ndarray:
@@ -476,7 +490,8 @@ def load_waypoints(path) -> tuple[list[RefinedStroke], str]:
         shapes = {"points_m": stroke.points.shape == (n, 3),
                   "rgbd_points_m": stroke.rgbd_points.shape == (n, 3),
                   "normals": stroke.normals.shape == (n, 3), "area_m2": stroke.area.shape == (n,),
-                  "measured": stroke.measured.shape == (n,)}
+                  "measured": stroke.measured.shape == (n,),
+                  "share": stroke.share is None or stroke.share.shape == (n,)}
         bad = [name for name, good in shapes.items() if not good]
         if n == 0 or bad:
             raise CrackfillError(f"{path}: strokes[{k}]: {', '.join(bad) or 'points_m'} must have "

@@ -104,9 +104,9 @@ def join_at_junctions(refined: list[RefinedStroke], sensors, station: Station, *
     while it measures this crack alone; where the groove merges with the host's, the stroke
     goes straight on to where that line meets the host's centreline and ends there, the
     points between a waypoint spacing apart with the stroke's own section (the node is laid
-    once: :func:`crackfill.follow.lay_junctions_once` keeps of each point only what lies
-    outside the bands of the strokes before it, and the plan gives an end on another stroke
-    no end blob).
+    once: :func:`crackfill.follow.lay_sections_once` leaves each point only the share of its
+    section nearer its own stretch of path, and the plan gives an end on another stroke no
+    end blob).
     ``sensors`` has ``profile(T_base_flange)``. A stroke without such an end is unchanged.
     """
     junctions = np.asarray(junctions, dtype=float).reshape(-1, 3)

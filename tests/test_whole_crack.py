@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from conftest import small_station
+from crackfill import resources
 from crackfill.sim.calibration import calibrate_on_sim
 from crackfill.errors import CrackfillWarning
 from crackfill.geometry import apply, invert
@@ -321,3 +322,27 @@ def test_groove_under_the_line_tells_a_groove_from_flat_ground_and_the_block_edg
     assert not _groove_under(_profile(edge), 0.005, 0.008)
     off_block = np.full_like(x, np.nan)
     assert not _groove_under(_profile(off_block), 0.005, 0.008)
+
+
+def planned_target_volume(result):
+    """What the plan sets out to lay (m^3): each segment's target area (its two points'
+    mean) times its length, over every stroke and pass; the flow's start and end left out."""
+    total = 0.0
+    for s in result.plan.strokes:
+        ds = np.linalg.norm(np.diff(s.points, axis=0), axis=1)
+        total += float(np.sum(0.5 * (s.target_area[:-1] + s.target_area[1:]) * ds))
+    return total
+
+
+@pytest.mark.slow
+def test_every_part_of_a_sharply_cornered_groove_is_planned_once(model):
+    # the hard-case zig-zag (full size, V 7-12 mm wide, 80 deg turns): near each apex a
+    # point's line also crosses the other leg; counted twice there, the plan set out to lay
+    # 3.8 % more than the groove holds (the groove's own volume, from the simulator)
+    zigzag = resources.stations_dir() / "hard_cases" / "zigzag.toml"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CrackfillWarning)
+        result = run_workflow(load_station(specimen=zigzag), seed=3, model=model,
+                              progress=None)
+    ratio = planned_target_volume(result) / result.truth.groove_volume
+    assert abs(ratio - 1) <= 0.015, ratio
