@@ -28,8 +28,11 @@ BLEND_FRACTION = 0.4
 
 
 #: Corners turning more than this are not blended: the robot stops there (a wide blend
-#: would cut the corner of the crack, a narrow one would slow the robot to a crawl).
-BLEND_TURN_MAX = math.radians(30.0)
+#: would cut the corner of the crack, a narrow one would slow the robot to a crawl). 60 deg:
+#: a fork's and a curve's bends pass blended (fork_off_curve seeds 0-2: eps 0.103 -> 0.087
+#: against 30 deg); a zig-zag's 80 deg corners still stop (blended at 0.5 mm off the corner
+#: they pass at ~16 mm/s, slower than the stop costs: the apexes got more paste).
+BLEND_TURN_MAX = math.radians(60.0)
 
 
 #: No blend where either adjacent move is slower than this (blends at 1-5 mm/s have been

@@ -241,7 +241,8 @@ def test_strips_lie_side_by_side_with_steady_flow_over_the_scans(station):
         t_first = np.interp(s.scan_x[0], x[moving[0] - 1:], t[moving[0] - 1:])
         assert t_first - t_on[i] >= settle - 2e-3
         if s.lead > 0:
-            assert t_first - t_on[i] == pytest.approx(settle, abs=2e-3)   # the 2 ms ticks
+            # two 2 ms ticks: where the sleep ends and where the move's first sample falls
+            assert t_first - t_on[i] == pytest.approx(settle, abs=4e-3)
         # constant speed over the strip's middle
         middle = (x > -0.07) & (x < 0.07)
         speed = np.diff(x[middle]) / np.diff(t[middle])
@@ -272,7 +273,7 @@ def test_layout_errors_name_the_setting(station):
         calstrips.strip_layout(station, [0.010, 0.5])
     wide = dataclasses.replace(station, calibration=dataclasses.replace(
         station.calibration, strip_spacing=0.08))
-    with pytest.raises(CrackfillError, match=r"strip 1 \(6 mm/s\) at y = -200 mm.*plate's edge.*strip_spacing_mm"):
+    with pytest.raises(CrackfillError, match=r"strip 1 \(6 mm/s\) at y = -240 mm.*plate's edge.*strip_spacing_mm"):
         sim_calibration.calibrate_on_sim(wide)
 
 
@@ -284,7 +285,7 @@ def test_calibration_table_of_the_station_file_is_checked(write_station, bench_t
     bad = bench_toml.replace("strip_spacing_mm = 45", "strip_spacng_mm = 45")
     with pytest.raises(CrackfillError, match="did you mean 'calibration.strip_spacing_mm'"):
         load_station(write_station(bad))
-    bad = bench_toml.replace("speeds_mm_s = [6, 8, 10, 15, 20, 30]", "speeds_mm_s = [6, -8]")
+    bad = bench_toml.replace("speeds_mm_s = [6, 8, 10, 15, 20, 30, 45]", "speeds_mm_s = [6, -8]")
     with pytest.raises(CrackfillError, match=r"calibration\.speeds_mm_s\[1\]"):
         load_station(write_station(bad))
     # without the table: the default layout, on the specimen's pose

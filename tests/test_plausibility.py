@@ -118,7 +118,7 @@ def _station(tmp_path, *changes, name="edited.toml"):
 
 SPECIMEN_POSE = "\npose = { xyz_mm = [0, -700, 40], rpy_deg = [0, 0, 0] }"   # not surface_pose
 FAR_SPECIMEN = (SPECIMEN_POSE, "\npose = { xyz_mm = [0, -3000, 40], rpy_deg = [0, 0, 0] }")
-ONE_SPEED = ("speeds_mm_s = [6, 8, 10, 15, 20, 30]", "speeds_mm_s = [10]")
+ONE_SPEED = ("speeds_mm_s = [6, 8, 10, 15, 20, 30, 45]", "speeds_mm_s = [10]")
 FAR_PLATE = ("surface_pose = { xyz_mm = [0, -700, 40], rpy_deg = [0, 0, 0] }",
              "surface_pose = { xyz_mm = [0, -3000, 40], rpy_deg = [0, 0, 0] }")
 

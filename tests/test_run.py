@@ -17,7 +17,7 @@ def small_run(tmp_path_factory):
     folder = tmp_path_factory.mktemp("small")
     station = small_station(
         folder, SHORT_CRACK,
-        replace=HALF_CAMERA + (("speeds_mm_s = [6, 8, 10, 15, 20, 30]",
+        replace=HALF_CAMERA + (("speeds_mm_s = [6, 8, 10, 15, 20, 30, 45]",
                                 "speeds_mm_s = [6, 10, 20, 30]"),))
     out = folder / "out"
     assert main(["run", str(station), "--out", str(out), "--seed", "1"]) == 0
