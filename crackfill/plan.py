@@ -220,8 +220,10 @@ def _side_by_side(stroke, source, target, model, cfg, name: str):
     cover a crack ``W`` wide where ``n`` beads are at least ``W`` wide together; but never
     so many that a pass lays less than one at ``v_max`` (it would overfill: a
     :class:`PlanWarning` says so). Pass ``j`` runs ``(j - (n - 1) / 2) W / n`` to the side
-    of the centreline (``W`` each point's measured width). Returns the offsets, (n, points)
-    m: one row of zeros for one pass, and for a model or stroke without widths.
+    of the centreline (``W`` each point's measured width; at a point whose line also crossed
+    another stretch of groove, ``share < 1``, the median of the others'). Returns the
+    offsets, (n, points) m: one row of zeros for one pass, and for a model or stroke without
+    widths.
 
     Raises
     ------
@@ -231,7 +233,10 @@ def _side_by_side(stroke, source, target, model, cfg, name: str):
         others.
     """
     width = np.asarray(stroke.width, dtype=float)[source]
-    known = np.isfinite(width)
+    # a line that also crossed groove nearer another stretch of the path (a node, a
+    # crossing, a corner: share < 1) measured both grooves' width, not this crack's
+    share = np.ones(len(source)) if stroke.share is None else np.asarray(stroke.share)[source]
+    known = np.isfinite(width) & (share >= 1.0)
     one = np.zeros((1, len(source)))
     if not known.any() or not np.isfinite(model.bead_width(model.v_min)):
         return one
