@@ -403,8 +403,10 @@ def lay_sections_once(refined: list[RefinedStroke], sensors,
             # of this point's own section (the line's middle, its stroke's width across),
             # the part nearest its own two segments
             within = np.abs(np.nan_to_num(profile.x, nan=np.inf)) <= half
-            share[i] *= _section_share(profile, m, within & _own(P, segments, mine_k, i),
-                                       within=within)
+            # what lies nearest this point's own segments, over the section it was to lay
+            # (the measured one, or its neighbours' where its line saw two grooves merged)
+            own = _owned_area(profile, m, within & _own(P, segments, mine_k, i))
+            share[i] *= min(own / stroke.area[i], 1.0) if stroke.area[i] > 0 else 1.0
             reasons[i] = (reasons[i] + " " if reasons[i] else "") + (
                 f"({share[i]:.0%} of the section is this point's: the rest lies nearer "
                 "another stretch of the crack)")
@@ -466,15 +468,13 @@ def _in_band(P: np.ndarray, stroke: RefinedStroke) -> np.ndarray:
 
 
 
-def _section_share(profile: LaserProfile, m: ProfileMeasurement, mine: np.ndarray,
-                   within: np.ndarray | None = None) -> float:
-    """The fraction of a measured feature's open area (where ``within`` is True, if given)
-    that lies where ``mine`` is True."""
+def _owned_area(profile: LaserProfile, m: ProfileMeasurement, mine: np.ndarray) -> float:
+    """The open area (m^2) of a measured feature below its surface line where ``mine`` is
+    True (the profile's samples times their spacing)."""
     x, z = profile.x, profile.z
-    valid = np.isfinite(x) & np.isfinite(z) & (x >= m.left_x) & (x <= m.right_x)
-    if within is not None:
-        valid &= within
+    valid = np.isfinite(x) & np.isfinite(z) & (x >= m.left_x) & (x <= m.right_x) & mine
+    if valid.sum() < 2:
+        return 0.0
     depth = np.clip(z - (m.centre_z + m.surface_slope * (x - m.centre_x)), 0.0, None)
-    depth = np.where(valid, depth, 0.0)
-    total = float(depth.sum())
-    return float(depth[mine].sum()) / total if total > 0 else 1.0
+    step = float(np.median(np.abs(np.diff(x[np.isfinite(x)]))))
+    return float(depth[valid].sum()) * step
