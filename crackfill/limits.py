@@ -28,11 +28,11 @@ BLEND_FRACTION = 0.4
 
 
 #: Corners turning more than this are not blended: the robot stops there (a wide blend
-#: would cut the corner of the crack, a narrow one would slow the robot to a crawl). 60 deg:
-#: a fork's and a curve's bends pass blended (fork_off_curve seeds 0-2: eps 0.103 -> 0.087
-#: against 30 deg); a zig-zag's 80 deg corners still stop (blended at 0.5 mm off the corner
-#: they pass at ~16 mm/s, slower than the stop costs: the apexes got more paste).
-BLEND_TURN_MAX = math.radians(60.0)
+#: would cut the corner of the crack, a narrow one would slow the robot to a crawl). 100 deg:
+#: a zig-zag's 80-90 deg corners pass blended within BLEND_DEVIATION_MAX at ~28 mm/s, where
+#: a stop heaped paste on each apex (hard zigzag seeds 0-2: eps 0.105 -> 0.10 with
+#: plan._clear_corners; fork_off_curve 0.103 -> 0.088 from its 30-60 deg bends).
+BLEND_TURN_MAX = math.radians(100.0)
 
 
 #: No blend where either adjacent move is slower than this (blends at 1-5 mm/s have been
@@ -40,8 +40,9 @@ BLEND_TURN_MAX = math.radians(60.0)
 BLEND_SPEED_MIN = 0.005
 
 
-#: The arc of a blend passes at most this far from its corner point, m.
-BLEND_DEVIATION_MAX = 0.5e-3
+#: The arc of a blend passes at most this far from its corner point, m (the crack's own
+#: corner is followed within 1 mm: the laser's points are ~0.1 mm off its centreline).
+BLEND_DEVIATION_MAX = 0.8e-3
 
 
 #: Joint speeds are checked at the waypoints; between them they may be a little higher, so

@@ -73,12 +73,17 @@ from crackfill.fillplan import EXTRUDER_EVENT, OVERFILL_TOL, FillPlan, PlanStrok
 from crackfill.flowmatch import PlanSettings, flow_matched, stroke_path
 from crackfill.geometry import tool_orientations
 from crackfill.kinematics.track import track_path
-from crackfill.limits import (MIN_SPACING, MOVEJ_TCP_MARGIN, joint_speed_limit, limited_speeds,
-                              movej_peak_speed)
+from crackfill.limits import (BLEND_DEVIATION_MAX, BLEND_FRACTION, MIN_SPACING, MOVEJ_TCP_MARGIN,
+                              joint_speed_limit, limited_speeds, movej_peak_speed, turn_angles)
 from crackfill.motion import run_motion
 
 __all__ = ["plan", "PlanWarning", "FLOW_MISMATCH", "HAIRLINE_FRACTION"]
 
+
+#: Corners turning more than this (rad) keep their neighbours at least the room their blend
+#: needs (:func:`_clear_corners`), up to CORNER_CLEARANCE_MAX (m).
+CORNER_TURN = math.radians(45.0)
+CORNER_CLEARANCE_MAX = 5e-3
 
 #: A model whose flow is more than this factor off the station's nominal flow is refused.
 FLOW_MISMATCH = 3.0
@@ -173,6 +178,49 @@ def _clean(stroke, k: int):
             keep.append(i)
     keep = np.array(keep)
     return P[keep], N[keep], A[keep], keep
+
+
+def _clear_corners(P, N, A, source):
+    """The points with those dropped that crowd a sharp corner.
+
+    A corner turning more than CORNER_TURN is blended only as far as the shorter segment
+    beside it allows (BLEND_FRACTION of it); a waypoint a millimetre or two before a zig-zag's
+    apex (where the laser walked into the corner) cuts the blend to nothing, the robot nearly
+    stops and the constant flow heaps paste on the apex. A neighbour nearer to such a corner
+    than the segment its full blend needs (``BLEND_DEVIATION_MAX / tan(phi / 4)`` over
+    BLEND_FRACTION, at most CORNER_CLEARANCE_MAX) is dropped, never a stroke's end nor a
+    sharper corner; the corner's area is then what keeps the volume of the segments around
+    the two (the trapezoid the plan lays).
+    """
+    keep, A = np.arange(len(P)), np.array(A, dtype=float)
+    while len(keep) >= 3:
+        phi = turn_angles(P[keep])
+        drop = None
+        for j in np.argsort(-phi):
+            if phi[j] <= CORNER_TURN:
+                break
+            room = min(BLEND_DEVIATION_MAX / math.tan(phi[j] / 4) / BLEND_FRACTION,
+                       CORNER_CLEARANCE_MAX)
+            near = [i for i in (j - 1, j + 1) if 0 < i < len(keep) - 1 and phi[i] < phi[j]
+                    and np.linalg.norm(P[keep[i]] - P[keep[j]]) < room]
+            if near:
+                drop = near[0]
+                break
+        if drop is None:
+            break
+        # the corner's area keeps the volume of the three segments around the two points
+        i, c = keep[drop], keep[j]
+        h, k = (keep[drop - 1], keep[j + 1]) if drop < j else (keep[drop + 1], keep[j - 1])
+
+        def length(a, b):
+            return float(np.linalg.norm(P[b] - P[a]))
+
+        volume = (0.5 * (A[h] + A[i]) * length(h, i) + 0.5 * (A[i] + A[c]) * length(i, c)
+                  + 0.5 * (A[c] + A[k]) * length(c, k))
+        A[c] = max((2 * volume - A[h] * length(h, c) - A[k] * length(c, k))
+                   / (length(h, c) + length(c, k)), 0.0)
+        keep = np.delete(keep, drop)
+    return P[keep], N[keep], A[keep], source[keep]
 
 
 def _split_passes(target: np.ndarray, capacity: float, cfg, name: str, source: np.ndarray):
@@ -564,6 +612,7 @@ def plan(strokes, model, station, *, speed="adaptive", cracks=None,
                           station.tool.nozzle_diameter)
     for k, stroke in chosen:
         P, N, A, source = cleaned[k]
+        P, N, A, source = _clear_corners(P, N, A, source)
         if len(P) < 2:
             notes.skipped.append(k)
             continue

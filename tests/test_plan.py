@@ -355,17 +355,41 @@ def test_poses_point_into_the_surface_without_spinning_about_the_nozzle():
 
 
 def test_sharp_corners_are_not_blended_and_gentle_ones_are():
-    P = np.vstack([line(11, 0.05), line(11, 0.05, start=(-0.03, 0.0), angle=math.pi / 2)[1:]])
-    s = plan([refined(P, 80e-6)], MODEL, STATION).strokes[0]
+    # a 90 deg corner is blended within BLEND_DEVIATION_MAX of it; one turning 120 deg
+    # (over BLEND_TURN_MAX) is a stop
+    right = np.vstack([line(11, 0.05), line(11, 0.05, start=(-0.03, 0.0), angle=math.pi / 2)[1:]])
+    s = plan([refined(right, 80e-6)], MODEL, STATION).strokes[0]
     corner = int(np.flatnonzero(s.source == 10)[0])
-    assert s.blend[corner] == 0                  # 90 deg
     ds = segment_lengths(s)
+    assert s.blend[corner] == pytest.approx(min(BLEND_FRACTION * min(ds[corner - 1], ds[corner]),
+                                                BLEND_DEVIATION_MAX / math.tan(math.pi / 8)))
+    assert s.blend[corner] > 0
     for i in range(1, len(s.poses) - 1):         # elsewhere 40 % of the shorter neighbour
         if i not in (corner, s.flow_off):        # (the off event's point: up to that)
             assert s.blend[i] == pytest.approx(BLEND_FRACTION * min(ds[i - 1], ds[i]))
     assert 0 < s.blend[s.flow_off] <= BLEND_FRACTION * min(ds[s.flow_off - 1: s.flow_off + 1])
+    assert BLEND_TURN_MAX < math.radians(120)
+    hairpin = np.vstack([line(11, 0.05), line(11, 0.05, start=(-0.03, 0.0),
+                                               angle=math.radians(120))[1:]])
+    sharp = plan([refined(hairpin, 80e-6)], MODEL, STATION).strokes[0]
+    assert sharp.blend[int(np.flatnonzero(sharp.source == 10)[0])] == 0
     curve = plan([refined(arc(), 80e-6)], MODEL, STATION).strokes[0]
     assert np.all(curve.blend[1:-1] > 0)
+
+
+def test_a_waypoint_crowding_a_sharp_corner_is_dropped_so_the_corner_can_be_blended():
+    # legs of 5 mm waypoints meeting at 90 deg, and one more waypoint 1.5 mm before the apex
+    # (where the laser walked into the corner): kept, it would cut the blend to 0.6 mm
+    first = line(11, 0.05)
+    apex = first[-1]
+    crowd = apex - [0.0015, 0.0, 0.0]
+    P = np.vstack([first[:-1], crowd, apex,
+                   line(11, 0.05, start=(-0.03, 0.0), angle=math.pi / 2)[1:]])
+    s = plan([refined(P, 80e-6)], MODEL, STATION).strokes[0]
+    assert 10 not in s.source.tolist()                  # the crowding point
+    assert {9, 11, 12}.issubset(s.source.tolist())
+    corner = int(np.flatnonzero(s.source == 11)[0])
+    assert s.blend[corner] == pytest.approx(BLEND_DEVIATION_MAX / math.tan(math.pi / 8))
 
 
 def test_fixed_speed_plans_go_off_early_so_the_after_run_fills_the_end():
