@@ -13,7 +13,9 @@ temporary folder (nothing in the checkout changes until every command has succee
 - the 3D preview of the run, photographed in Debian's chromium (docs/figures/preview_arm.png)
   when Playwright and /usr/bin/chromium are there;
 - with ``--bench``: ``crackfill bench --out`` on the shipped specimens, seeds 0-2 (about 8
-  minutes with ``--jobs 2`` on a 2-core machine): docs/bench.md's table.
+  minutes with ``--jobs 2`` on a 2-core machine): docs/bench.md's table; and crackfill alone
+  on the hard cases of stations/hard_cases (about 2 minutes more): the README's whole-crack
+  table, with the shipped specimens' crackfill rows.
 
 A block is the text between ``<!-- generated: NAME -->`` and ``<!-- end: NAME -->`` in a page;
 the script rewrites the blocks and copies the figures, then prints what changed. Run it from
@@ -152,6 +154,45 @@ def bench_block(bench: dict) -> str:
     return out
 
 
+#: The whole-crack targets (issue 16's done-when), per specimen over seeds 0-2: each
+#: column's key in a bench run, how the seeds combine, and the target.
+TRUTH_COLUMNS = (
+    ("eps mean", lambda r: r["eps_mean"], "mean", 0.10, "{:.3f}"),
+    ("dense eps", lambda r: r["truth"]["eps_mean_dense"], "mean", 0.15, "{:.3f}"),
+    ("open volume", lambda r: r["truth"]["open_volume_fraction"], "mean", 0.02, "{:.3f}"),
+    ("spill % of groove", lambda r: 100 * r["truth"]["spill_mm3"]
+     / r["truth"]["groove_volume_mm3"], "worst", 1.0, "{:.2f}"),
+    ("laser vs truth mm", lambda r: r["laser_vs_truth_rms_mm"], "worst", 0.3, "{:.3f}"),
+    ("cycle / ideal", lambda r: r["cycle_s"] / r["ideal_cycle_s"], "worst", 1.1, "{:.3f}"),
+)
+
+
+def truth_block(runs: list[dict]) -> str:
+    """The README's whole-crack table: crackfill's runs on every specimen against the
+    targets (mean or worst over the seeds, as each column says; **bold**: over target)."""
+    mine = [r for r in runs if r["method"] == "crackfill adaptive"]
+    out = ("| specimen | " + " | ".join(f"{name} ({how}, <= {target:g})"
+                                        for name, _, how, target, _ in TRUTH_COLUMNS)
+           + " | runs failed |\n|---|" + "---|" * (len(TRUTH_COLUMNS) + 1) + "\n")
+    for spec in dict.fromkeys(r["specimen"] for r in mine):
+        rows = [r for r in mine if r["specimen"] == spec]
+        done = [r for r in rows if r.get("truth")]
+        cells = []
+        for _, get, how, target, fmt in TRUTH_COLUMNS:
+            values = [get(r) for r in done]
+            if not values:
+                cells.append("-")
+                continue
+            value = sum(values) / len(values) if how == "mean" else max(values)
+            text = fmt.format(value)
+            cells.append(f"**{text}**" if value > target else text)
+        failed = len(rows) - len(done)
+        why = {r["error"].split(" (")[0].split(";")[0] for r in rows if not r.get("truth")}
+        cells.append(f"{failed} ({', '.join(sorted(why))})" if failed else "0")
+        out += f"| {spec} | " + " | ".join(cells) + " |\n"
+    return out
+
+
 def preview_shot(html: Path, png: Path) -> bool:
     """A screenshot of the preview at mid-program; False where no browser can be driven."""
     try:
@@ -219,6 +260,12 @@ def main(argv=None) -> int:
             print(said.strip().splitlines()[-1])        # "wrote .../bench.json in N s"
             bench = json.loads((tmp / "bench" / "bench.json").read_text())
             block(DOCS / "bench.md", "bench", bench_block(bench))
+            said = crackfill("bench", "--out", str(tmp / "hard"), "--specimens",
+                             "stations/hard_cases", "--methods", "crackfill", "--jobs",
+                             str(args.jobs), cwd=ROOT)
+            print(said.strip().splitlines()[-1])
+            hard = json.loads((tmp / "hard" / "bench.json").read_text())
+            block(ROOT / "README.md", "truth", truth_block(bench["runs"] + hard["runs"]))
         # every command succeeded: write the pages and the figures
         for page, text in pages.items():
             if page.read_text() != text:

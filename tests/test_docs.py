@@ -33,7 +33,8 @@ def test_every_relative_link_leads_to_a_file(page):
 
 def test_the_generated_blocks_are_the_scripts():
     written = {"headline": "README.md", "run": "docs/run.md",
-               "calibration": "docs/calibration.md", "bench": "docs/bench.md"}
+               "calibration": "docs/calibration.md", "bench": "docs/bench.md",
+               "truth": "README.md"}
     found = {}
     for page in PAGES:
         text = re.sub(r"`[^`\n]*`", "", page.read_text())      # not the ones quoted in prose
@@ -63,3 +64,22 @@ def test_the_readme_is_a_newcomers_page():
     ci = (ROOT / ".ci" / "run").read_text()
     assert len(setup) == 2 and setup[0] in ci and setup[1].split(" ")[0] + " -m pytest" in ci
     assert "crackfill run --out" in text
+
+
+def test_the_whole_crack_table_marks_what_misses_its_target_and_counts_failed_runs():
+    regenerate = _regenerate()
+    truth = {"eps_mean_dense": 0.05, "open_volume_fraction": 0.01, "spill_mm3": 5.0,
+             "groove_volume_mm3": 1000.0}
+    run = {"method": "crackfill adaptive", "specimen": "a", "eps_mean": 0.05, "truth": truth,
+           "laser_vs_truth_rms_mm": 0.1, "cycle_s": 10.0, "ideal_cycle_s": 10.0}
+    runs = [run, dict(run, eps_mean=0.25, cycle_s=12.0),
+            dict(run, specimen="b", truth=None, eps_mean=None,
+                 error="plan: every chosen crack is a hairline (see the warnings): ..."),
+            dict(run, method="paper adaptive", specimen="c")]
+    table = regenerate.truth_block(runs).splitlines()
+    assert len(table) == 4                         # header, rule, a, b: not the paper's runs
+    a = table[2].split(" | ")
+    assert a[1] == "**0.150**"                     # eps mean over the seeds, over 0.10
+    assert a[4] == "0.50"                          # spill: the worst seed, % of the groove
+    assert a[6] == "**1.200**"                     # cycle / ideal: the worst seed
+    assert table[3].endswith("| 1 (plan: every chosen crack is a hairline) |")
