@@ -24,7 +24,6 @@ import dataclasses
 import numpy as np
 
 from crackfill import geometry
-from crackfill.profile import ProfileMeasurement
 from crackfill.refine import AGREE, JUNCTION_RADIUS, RefinedStroke, measure, scan_pose, tangents
 from crackfill.sensors import LaserProfile
 from crackfill.station import Station
@@ -394,18 +393,19 @@ def lay_sections_once(refined: list[RefinedStroke], sensors,
             T, q = scan_pose(stroke.points[i], stroke.normals[i], t[i], station, q,
                               f"section scan of stroke {k} point {i}")
             profile = sensors.profile(T)
-            m, _, _ = measure(profile, station)
-            if not m.ok:
-                continue
             T_base_laser = T @ station.tool.T_flange_laser
             P = geometry.apply(T_base_laser, np.column_stack([profile.x, np.zeros_like(profile.x),
                                                                profile.z]))
-            # of this point's own section (the line's middle, its stroke's width across),
-            # the part nearest its own two segments
+            # the open area below this point's own surface (the refined point lies on it;
+            # the line is square to its normal), across its stroke's width, that lies
+            # nearest its own two segments, over the section it was to lay (the measured
+            # one, or its neighbours' where its line saw two grooves merged): a line that
+            # runs inside the other groove (a T's stem just off the node) has no surface of
+            # its own to measure from
+            surface = float(geometry.apply(geometry.invert(T_base_laser),
+                                           stroke.points[i][None])[0, 2])
             within = np.abs(np.nan_to_num(profile.x, nan=np.inf)) <= half
-            # what lies nearest this point's own segments, over the section it was to lay
-            # (the measured one, or its neighbours' where its line saw two grooves merged)
-            own = _owned_area(profile, m, within & _own(P, segments, mine_k, i))
+            own = _owned_area(profile, surface, within & _own(P, segments, mine_k, i))
             share[i] *= min(own / stroke.area[i], 1.0) if stroke.area[i] > 0 else 1.0
             reasons[i] = (reasons[i] + " " if reasons[i] else "") + (
                 f"({share[i]:.0%} of the section is this point's: the rest lies nearer "
@@ -468,13 +468,12 @@ def _in_band(P: np.ndarray, stroke: RefinedStroke) -> np.ndarray:
 
 
 
-def _owned_area(profile: LaserProfile, m: ProfileMeasurement, mine: np.ndarray) -> float:
-    """The open area (m^2) of a measured feature below its surface line where ``mine`` is
-    True (the profile's samples times their spacing)."""
+def _owned_area(profile: LaserProfile, surface: float, mine: np.ndarray) -> float:
+    """The open area (m^2) of a profile below the line ``z = surface`` (laser frame) where
+    ``mine`` is True (its samples times their spacing)."""
     x, z = profile.x, profile.z
-    valid = np.isfinite(x) & np.isfinite(z) & (x >= m.left_x) & (x <= m.right_x) & mine
+    valid = np.isfinite(x) & np.isfinite(z) & mine
     if valid.sum() < 2:
         return 0.0
-    depth = np.clip(z - (m.centre_z + m.surface_slope * (x - m.centre_x)), 0.0, None)
     step = float(np.median(np.abs(np.diff(x[np.isfinite(x)]))))
-    return float(depth[valid].sum()) * step
+    return float(np.clip(z[valid] - surface, 0.0, None).sum()) * step

@@ -228,6 +228,10 @@ def test_a_t_junction_is_filled_at_its_node_and_the_stem_ends_on_the_main_crack(
     # the node and the 12 mm around it on both cracks: neither left open nor laid twice
     assert np.mean(truth.below[node] / truth.pre[node]) < 0.1, np.round(truth.eps_signed[node], 2)
     assert np.mean(truth.eps_signed[node]) < 0.5
+    # the stem just off the node, where its line runs inside the main crack's groove (no
+    # surface of its own to measure its share from): not left open either
+    stem = (truth.crack == 1) & near(truth, (0, -20), 11) & ~near(truth, (0, -20), 3)
+    assert np.mean(truth.below[stem] / truth.pre[stem]) < 0.05, np.round(truth.eps_signed[stem], 2)
     assert truth.summary()["open_volume_fraction"] <= 0.03
     # one stroke runs the straight crack through the node; the stem's ends on its centreline
     T = invert(result.sim.T_base_specimen)
