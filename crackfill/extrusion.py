@@ -21,7 +21,7 @@ from crackfill.errors import CrackfillError
 from crackfill.fileio import read_json, write_atomic
 
 __all__ = ["MODEL_KINDS", "CalibrationRow", "ExtrusionModel", "is_number", "R0_MAX", "delivered",
-           "flow_fraction", "delivered_until", "end_blob", "end_ooze"]
+           "flow_fraction", "delivered_until", "end_blob", "end_ooze", "after_run", "after_run_hold"]
 
 
 MODEL_KINDS = ("flow", "power")
@@ -343,3 +343,33 @@ def end_ooze(model, ex, v_last: float, t_end: float, t_off: float, t_retract: fl
     d, lag = ex.dead_time, ex.lag
     return float(model.flow(v_last)) * (delivered(t_end + t_retract, t_off, d, lag)
                                         - delivered(t_end, t_off, d, lag))
+
+
+def after_run(model, ex, v_last: float, t: float, t_off: float) -> float:
+    """Material (m^3) the model predicts still to leave the nozzle ``t`` s after the on
+    command, the off at ``t_off``, the flow that of speed ``v_last``."""
+    return float(model.flow(v_last)) * (t_off - delivered(t, t_off, ex.dead_time, ex.lag))
+
+
+def after_run_hold(model, ex, v_last: float, t_end: float, t_off: float, t_retract: float,
+                   most: float) -> float:
+    """Seconds (rounded up to 1 ms) to hold the nozzle at a stroke's last point, reached
+    ``t_end`` s after the on command (the off at ``t_off``), before the retract of
+    ``t_retract`` s, so that the model predicts at most ``most`` m^3 to leave the nozzle after
+    the retract (over the air moves).
+
+    From the dead time ``d`` after the off the flow falls as ``q r_off exp(-(t - t_off - d) /
+    tau)``, so what is still to come at ``T`` is ``q r_off tau exp(-(T - t_off - d) / tau)``:
+    the retract must end at ``T = t_off + d + tau ln(q r_off tau / most)`` or later (at
+    ``t_off + d`` when that tail is ``most`` or less already: a little longer than needed).
+    No hold when the retract ends late enough already.
+    """
+    if after_run(model, ex, v_last, t_end + t_retract, t_off) <= most:
+        return 0.0
+    d, lag = ex.dead_time, ex.lag
+    end = t_off + d
+    if lag > 0.0:
+        tail = float(model.flow(v_last)) * -math.expm1(-t_off / lag) * lag
+        if tail > most:
+            end += lag * math.log(tail / most)
+    return math.ceil(max(end - t_end - t_retract, 0.0) * 1e3 - 1e-9) / 1e3

@@ -21,7 +21,9 @@ For each :class:`PlanStroke`, in order:
 5. The extruder is switched off right after the move to ``poses[flow_off]`` is issued; as on a
    UR controller, that fires when the TCP enters point ``flow_off``'s blend (or reaches the
    point when its blend is 0). The planner chooses ``flow_off`` knowing this.
-6. ``movel`` up to ``retract`` at ``travel_speed``.
+6. Wait ``hold`` s at ``poses[-1]`` when it is above 0 (the after-run lands in the crack,
+   not along the air moves).
+7. ``movel`` up to ``retract`` at ``travel_speed``.
 
 The extruder is off before the first stroke and after the last. All values are SI and in the
 robot base frame; poses are ``T_base_tcp`` with the tool z axis pointing into the surface.
@@ -75,6 +77,9 @@ class PlanStroke:
         Index of the point whose move triggers the flow-off event (see the module doc).
     dwell : float
         Seconds waited at ``poses[0]`` after switching the extruder on.
+    hold : float
+        Seconds waited at ``poses[-1]`` before the retract (0: none; older plan files have
+        none).
     approach, retract : (4, 4) float
         ``T_base_tcp`` above the first and the last point.
     q_approach : (6,) float
@@ -103,6 +108,7 @@ class PlanStroke:
     component: int = 0
     pass_index: int = 0
     source: np.ndarray | None = None
+    hold: float = 0.0
 
     def __post_init__(self):
         poses = np.asarray(self.poses, dtype=float)
@@ -123,6 +129,7 @@ class PlanStroke:
             raise ValueError(f"PlanStroke.flow_off = {self.flow_off} must be in 1..{n - 1}")
         object.__setattr__(self, "flow_off", int(self.flow_off))
         object.__setattr__(self, "dwell", float(self.dwell))
+        object.__setattr__(self, "hold", float(self.hold))
         for name in ("approach", "retract"):
             value = np.asarray(getattr(self, name), dtype=float)
             if value.shape != (4, 4):
@@ -146,12 +153,15 @@ class PlanStroke:
         return float(np.linalg.norm(np.diff(self.points, axis=0), axis=1).sum())
 
     def to_dict(self) -> dict:
+        """The stroke's plan.json entry; ``hold_s`` only when it holds (a plan without holds
+        keeps the file, and so the digest, it had before holds existed)."""
+        hold = {"hold_s": self.hold} if self.hold > 0 else {}
         return {
             "component": self.component, "pass_index": self.pass_index,
             "poses": self.poses.tolist(), "speed_m_s": self.speed.tolist(),
             "blend_m": self.blend.tolist(), "target_area_m2": self.target_area.tolist(),
             "bead_area_m2": self.bead_area.tolist(), "flow_off": self.flow_off,
-            "dwell_s": self.dwell, "approach": self.approach.tolist(),
+            "dwell_s": self.dwell, **hold, "approach": self.approach.tolist(),
             "retract": self.retract.tolist(), "q_approach_rad": self.q_approach.tolist(),
             "source": self.source.tolist(),
         }
@@ -163,7 +173,7 @@ class PlanStroke:
                    flow_off=data["flow_off"], dwell=data["dwell_s"], approach=data["approach"],
                    retract=data["retract"], q_approach=data["q_approach_rad"],
                    component=data["component"], pass_index=data["pass_index"],
-                   source=data["source"])
+                   source=data["source"], hold=data.get("hold_s", 0.0))
 
 
 @dataclass(frozen=True, eq=False)
@@ -364,6 +374,8 @@ def _program(plan_: FillPlan) -> tuple[list, list[str]]:
                      r=float(s.blend[i])), f"{name} point {i}")
             if i == s.flow_off:
                 add(extruder(False), f"{name} flow off")
+        if s.hold > 0.0:
+            add(Wait(s.hold), f"{name} hold")
         add(Move("movel", s.retract, v=p.travel_speed, a=p.travel_accel), f"{name} retract")
     add(extruder(False), "finish")
     add(Move("movej", p.q_home, v=p.joint_speed, a=p.joint_accel), "movej home")
@@ -376,7 +388,8 @@ def plan_items(plan_: FillPlan) -> list:
     Following the module doc: extruder off, ``movej`` home; per stroke ``movej`` to
     ``q_approach``, ``movel`` down to ``poses[0]``, extruder on, ``Wait(dwell)``, one
     ``movep`` per point ``1 .. N-1`` (speed, blend, ``process_accel``) with the extruder-off
-    event right after the move to ``poses[flow_off]``, ``movel`` up to ``retract``; then
+    event right after the move to ``poses[flow_off]``, ``Wait(hold)`` when it is above 0,
+    ``movel`` up to ``retract``; then
     extruder off and ``movej`` home. The extruder events are
     ``Event("digital_out", (plan.digital_out, True/False))`` (zero-time set-up calls,
     ``textmsg`` and the analog flow output are left out: they do not change the timing).

@@ -11,8 +11,8 @@ from functools import partial
 
 import numpy as np
 
-from crackfill.extrusion import (R0_MAX, delivered, delivered_until, end_blob, end_ooze,
-                                 flow_fraction)
+from crackfill.extrusion import (R0_MAX, after_run_hold, delivered, delivered_until, end_blob,
+                                 end_ooze, flow_fraction)
 from crackfill.fillplan import EXTRUDER_EVENT
 from crackfill.geometry import tool_orientations
 from crackfill.kinematics.track import track_path
@@ -440,13 +440,15 @@ class _Flowed:
     blend: np.ndarray        # (n,)
     flow_off: int
     dwell: float
+    hold: float              # s at the last point before the retract (after_run_hold)
     seg_bead: np.ndarray     # (n-1,) predicted bead area of each segment, m^2
     v_match: np.ndarray      # (n-1,) flow-matched speeds before the acceleration limits
     v_cap: np.ndarray        # (n-1,) steady speeds after every robot limit
 
 
 def flow_matched(path: _Path, s: PlanSettings, first: bool, label,
-                 joined: tuple[bool, bool] = (False, False)) -> _Flowed:
+                 joined: tuple[bool, bool] = (False, False),
+                 air: float | None = None) -> _Flowed:
     """Speeds, blends, priming dwell and flow-off event of an adaptive stroke whose speeds
     follow the predicted flow (module doc, "How plan() decides").
 
@@ -454,8 +456,10 @@ def flow_matched(path: _Path, s: PlanSettings, first: bool, label,
 
     1. :func:`_sweep` from the first point with the off event at arc length ``s_e``, found
        by a root search so that the material the model predicts onto the last point during
-       the retract is :func:`end_blob` of its target plus what the segments after the
-       event lack (:func:`_shortfall`); swept _BLEND_PASSES more times in the first pass to
+       the hold there and the retract is :func:`end_blob` of its target plus what the
+       segments after the event lack (:func:`_shortfall`); with ``air`` (m^3) the nozzle
+       holds there (:func:`after_run_hold`) until at most ``air`` is predicted to come
+       after the retract; swept _BLEND_PASSES more times in the first pass to
        learn the speed after each segment (the blend at its end runs at the higher of the
        two).
     2. Only in the first pass: segments over which the predicted flow changes by more than
@@ -523,7 +527,9 @@ def flow_matched(path: _Path, s: PlanSettings, first: bool, label,
             """How much more the last point gets than its rule asks, m^3."""
             event = at(s_e)
             v, t, t_off = run(event, timing)
-            return (end_ooze(model, ex, v[-1], t[-1], t_off, t_retract) - blob
+            hold = (0.0 if air is None
+                    else after_run_hold(model, ex, v[-1], t[-1], t_off, t_retract, air))
+            return (end_ooze(model, ex, v[-1], t[-1], t_off, t_retract + hold) - blob
                     - _shortfall(v, t, t_off, ds, A, model, ex, event[0]))
 
         def solve(timing):
@@ -588,4 +594,5 @@ def flow_matched(path: _Path, s: PlanSettings, first: bool, label,
     t, t_off = dwell + arrive, dwell + t_event
     got = np.array([delivered(t[j + 1], t_off, d, lag) - delivered(t[j], t_off, d, lag)
                     for j in range(n - 1)])
-    return _Flowed(path, v, r, f, dwell, model.flow(v) * got / ds, v_match, v_cap)
+    hold = 0.0 if air is None else after_run_hold(model, ex, v[-1], t[-1], t_off, t_retract, air)
+    return _Flowed(path, v, r, f, dwell, hold, model.flow(v) * got / ds, v_match, v_cap)

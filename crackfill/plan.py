@@ -45,15 +45,19 @@ How :func:`plan` decides
   point 0, ``q R(t)`` (``R``: the integral of ``r``), is ``V``, if that is after ``t_r``,
   else ``t_r - (R(t_r) - V / q) / r0`` (what is laid at point 0 plus what the start at
   ``v_min`` then lacks is ``V``). Off: where the material predicted to ooze onto the last
-  point during the retract is ``V`` of its area plus what the segments after the event
-  lack at ``v_min``; the event fires at the blend entry of point ``flow_off``, whose
-  blend is cut to put it there, or at a point inserted for it (``source`` -1). An end that
-  lies on another stroke (within the nozzle's diameter of its path: a junction) gets no
-  ``V``: the half disc beyond it lands on that stroke's bead, which lays the node.
+  point during the hold there and the retract is ``V`` of its area plus what the segments
+  after the event lack at ``v_min``. The event fires at the blend entry of point
+  ``flow_off``, whose blend is cut to put it there, or at a point inserted for it
+  (``source`` -1). An end that lies on another stroke (within the nozzle's diameter of its
+  path: a junction) gets no ``V``: the half disc beyond it lands on that stroke's bead,
+  which lays the node. Hold: the plan's last stroke waits at its last point until the
+  after-run still to come after the retract is at most ``[plan] air_ooze`` of the plan's
+  volume (what comes later falls along the move home, beside the crack):
+  ``T = t_off + d + tau ln(q r_off tau / most)``.
 * Fixed-speed plans keep their speed: dwell = dead time + lag (the volume laid at the first
   point while waiting, ``Q lag / e``, equals what the rising flow then lacks); off at the
   point whose event (its blend entry) leaves ahead the path that the after-run
-  ``Q (dead time + lag)`` fills.
+  ``Q (dead time + lag)`` fills; no hold (the paper's runs).
 * Either: ``[plan] dwell_s`` replaces the dwell's formula; the first stroke adds
   ``first_dwell_extra_s`` (an adaptive stroke's speeds follow the flow it then starts with).
 """
@@ -367,10 +371,12 @@ class _Notes:
 
 def _plan_stroke(k: int, stroke, P, N, target, source, pass_index: int, s: PlanSettings,
                  q_seed, first: bool, notes: _Notes,
-                 joined: tuple[bool, bool] = (False, False)):
-    """One PlanStroke (and the joints of its retract) over points ``P`` laying ``target``;
+                 joined: tuple[bool, bool] = (False, False), air: float | None = None):
+    """One PlanStroke (and the joints of its retract, the travel speed limit, the model's
+    flow) over points ``P`` laying ``target``;
     ``first``: the plan's first stroke; ``joined``: whether its start and end lie on another
-    stroke."""
+    stroke; ``air``: hold at the last point until at most this (m^3) is predicted to come
+    after the retract (adaptive plans)."""
     st, model, robot = s.station, s.model, s.station.robot
     cfg = st.plan
     name = f"stroke {k} (crack {stroke.component})"
@@ -414,14 +420,14 @@ def _plan_stroke(k: int, stroke, P, N, target, source, pass_index: int, s: PlanS
 
     path = stroke_path(poses, Q, target, source, s)
     if s.mode == "adaptive":
-        fm = flow_matched(path, s, first, label, joined)
-        path, v, r, off, dwell, seg_bead = (fm.path, fm.v, fm.blend, fm.flow_off, fm.dwell,
-                                            fm.seg_bead)
+        fm = flow_matched(path, s, first, label, joined, air)
+        path, v, r, off, dwell, hold, seg_bead = (fm.path, fm.v, fm.blend, fm.flow_off,
+                                                  fm.dwell, fm.hold, fm.seg_bead)
         limited = (fm.v_cap < path.v_want * (1 - 1e-9)) | (v < fm.v_match * (1 - 1e-9))
     else:
         v, r, _ = limited_speeds(np.minimum(path.v_want, path.v_robot), P, path.ds, s.accel)
         seg_bead = model.area(v)
-        dwell = _dwell(st, first)
+        dwell, hold = _dwell(st, first), 0.0
         limited = v < path.v_want * (1 - 1e-9)
     poses, Q, target, source, ds = path.poses, path.Q, path.target, path.source, path.ds
     bead = _point_bead(seg_bead, ds)
@@ -450,7 +456,7 @@ def _plan_stroke(k: int, stroke, P, N, target, source, pass_index: int, s: PlanS
         volume_after = q_eff * (st.extruder.dead_time + st.extruder.lag)
         off = _flow_off(ds, r, seg_bead, volume_after)
     ps = PlanStroke(poses=poses, speed=np.concatenate([[0.0], v]), blend=r,
-                    target_area=target, bead_area=bead, flow_off=off, dwell=dwell,
+                    target_area=target, bead_area=bead, flow_off=off, dwell=dwell, hold=hold,
                     approach=approach, retract=retract, q_approach=q_app,
                     component=stroke.component, pass_index=pass_index, source=source)
     travel = min(float(joint_speed_limit(np.stack(q), np.stack(T), st.tool.T_flange_tcp,
@@ -606,6 +612,10 @@ def plan(strokes, model, station, *, speed="adaptive", cracks=None,
     notes = _Notes()
     out, q_seed, travel_limit, flows = [], np.array(robot.home, dtype=float), math.inf, []
     cleaned = {k: _clean(stroke, k) for k, stroke in chosen}
+    # the last stroke holds until at most air_ooze of the plan's volume is still to come
+    air = (cfg.air_ooze * sum(_volume(c[0], c[2] * overfill) for c in cleaned.values())
+           if mode == "adaptive" else None)
+    last = None          # out[-1]'s call: (planned holding, arguments, notes before it or None)
     failed = []
     joined = _joined_ends({k: c[0] for k, c in cleaned.items()},
                           {k: stroke.component for k, stroke in chosen},
@@ -630,23 +640,29 @@ def plan(strokes, model, station, *, speed="adaptive", cracks=None,
             need = (np.ones(len(P), dtype=int) if mode == "fixed"
                     else _split_passes(target, capacity, cfg, name, source))
             layers = int(need.max())
-            for j, offset in enumerate(offsets):
-                Pj = P if side is None else P + offset[:, None] * side
-                for p in range(layers):
-                    for lo, hi in _runs(need > p):
-                        ps, q_stroke, travel, q_eff = _plan_stroke(
-                            k, stroke, Pj[lo:hi], N[lo:hi], (target / need)[lo:hi],
-                            source[lo:hi], j * layers + p, s, q_stroke, not out and not mine,
-                            notes, (joined[k][0] and lo == 0, joined[k][1] and hi == len(P)))
-                        mine.append((ps, q_eff, travel))
+            runs = [(j, p, lo, hi) for j in range(len(offsets)) for p in range(layers)
+                    for lo, hi in _runs(need > p)]
+            for c, (j, p, lo, hi) in enumerate(runs):
+                Pj = P if side is None else P + offsets[j][:, None] * side
+                args = (k, stroke, Pj[lo:hi], N[lo:hi], (target / need)[lo:hi],
+                        source[lo:hi], j * layers + p, s, q_stroke, not out and not mine,
+                        notes, (joined[k][0] and lo == 0, joined[k][1] and hi == len(P)))
+                held = k == chosen[-1][0] and c == len(runs) - 1
+                before = dataclasses.replace(notes, skipped=list(notes.skipped))
+                ps, q_stroke, travel, q_eff = _plan_stroke(
+                    *args, air=air if held else None)
+                mine.append((ps, q_eff, travel, (held, args, before)))
         except CrackfillError as exc:
             failed.append((k, stroke, exc))
+            if last is not None:
+                last = last[:2] + (None,)          # calls came after it: keep their notes
             continue
         q_seed = q_stroke
-        for ps, q_eff, travel in mine:
+        for ps, q_eff, travel, call in mine:
             out.append(ps)
             flows.append(q_eff)
             travel_limit = min(travel_limit, travel)
+            last = call
     if failed and not out:
         raise failed[0][2]
     for k, stroke, exc in failed:
@@ -658,6 +674,8 @@ def plan(strokes, model, station, *, speed="adaptive", cracks=None,
                       "points 0.01 mm apart at least", PlanWarning, stacklevel=2)
     if not out:
         raise CrackfillError("nothing to plan: every chosen stroke has a single point")
+    if air is not None and not last[0]:
+        out[-1], notes = _hold_last(last, air, notes)
     _tell(notes, model, out)
     fill_plan = FillPlan(
         station=station.name, strokes=tuple(out), mode=mode, fixed_speed=fixed,
@@ -689,6 +707,26 @@ def plan(strokes, model, station, *, speed="adaptive", cracks=None,
     off = [t for t, value in switches if not value][1:]          # the first is the setup
     volume = float(sum(q * (t1 - t0) for q, t0, t1 in zip(flows, on, off)))
     return dataclasses.replace(fill_plan, cycle_time=motion.duration, volume=volume)
+
+
+def _volume(P: np.ndarray, area: np.ndarray) -> float:
+    """Volume (m^3) of a section ``area`` (m^2) along the points ``P``."""
+    return float(np.sum((area[1:] + area[:-1]) / 2 * np.linalg.norm(np.diff(P, axis=0), axis=1)))
+
+
+def _hold_last(last: tuple, air: float, notes: _Notes):
+    """The plan's last stroke planned again to hold at its end (``air``: see plan()), when
+    the stroke chosen last was left out, so the one before it is last; and the notes with
+    its points counted once.
+
+    Only the last stroke holds: what still comes after its retract falls along the move
+    home, beside the crack, while between strokes the arm reaches the next stroke's start
+    in about a second and what oozes meanwhile lands mostly there, in the crack.
+    """
+    _, args, before = last
+    if before is None:       # strokes that failed were tried after it: keep the notes as they are
+        return _plan_stroke(*args[:10], _Notes(), *args[11:], air=air)[0], notes
+    return _plan_stroke(*args[:10], before, *args[11:], air=air)[0], before
 
 
 def _tell(notes: _Notes, model, strokes) -> None:

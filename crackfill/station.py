@@ -336,6 +336,12 @@ class PlanConfig:
         "first_dwell_extra_s", doc="added to the first stroke's dwell, s (priming the nozzle "
         "after a rest)", default=0.2, ge=0.0,
     )
+    air_ooze: float = key(
+        "air_ooze", doc="adaptive plans: the most of the plan's volume the extruder model may "
+        "predict to leave the nozzle after the last stroke's retract, along the move home (a "
+        "fraction); the nozzle holds at that stroke's last point until the after-run is down "
+        "to it (1: no hold)", default=0.005, gt=0.0, le=1.0,
+    )
     hairline: str = key(
         "hairline", doc="a crack narrower than half the nozzle's bore: skip it (reported) or "
         "fill it anyway (adaptive plans)",

@@ -374,25 +374,34 @@ def _localization(result: RunResult, sim) -> dict:
 def _ideal_cycle(result: RunResult) -> float:
     """The whole true groove volume (the simulator's, not the routed part) over the model's
     flow, plus the time the program spends outside strokes (moves between them, approach and
-    retract), from the interpreted trajectory."""
+    retract), from the interpreted trajectory. A stroke lasts from its first point (the
+    priming dwell in it) until the TCP leaves its last (a hold there in it too): the waits
+    the plan chose count against it, not in the ideal."""
     model = result.model
     q = float(model.flow(np.sqrt(model.v_min * model.v_max)))
     t, P = result.trajectory.t, result.trajectory.P_base_tcp
     inside, after = 0.0, t[0]
     for stroke in result.plan.strokes:
         start = _first_time_at(t, P, stroke.poses[0, :3, 3], after)
-        end = _first_time_at(t, P, stroke.poses[-1, :3, 3], start)
+        end = _first_time_at(t, P, stroke.poses[-1, :3, 3], start, leaving=True)
         inside += end - start
         after = end
     return result.truth.groove_volume / q + (float(result.motion.duration) - inside)
 
 
-def _first_time_at(t, P, point, after, tol=1e-5) -> float:
-    near = np.flatnonzero((np.linalg.norm(P - point, axis=1) < tol) & (t >= after))
+def _first_time_at(t, P, point, after, tol=1e-5, leaving=False) -> float:
+    """The first time after ``after`` that the TCP is within ``tol`` of ``point``
+    (``leaving``: the last time of that first stay)."""
+    at = (np.linalg.norm(P - point, axis=1) < tol) & (t >= after)
+    near = np.flatnonzero(at)
     if not len(near):
         raise CrackfillError("the interpreted trajectory does not reach a stroke's point: "
                              "the program and the plan disagree")
-    return float(t[near[0]])
+    i = int(near[0])
+    if leaving:
+        gone = np.flatnonzero(~at[i:])
+        i = i + int(gone[0]) - 1 if len(gone) else len(t) - 1
+    return float(t[i])
 
 
 def _overlay_points(poses: list[np.ndarray], n: int = 4) -> list[tuple[int, int]]:

@@ -529,15 +529,58 @@ def test_the_ends_of_a_stroke_fill_the_simulated_groove_flush():
     np.testing.assert_allclose(held / area, 1.0, atol=0.05)
 
 
+def test_the_last_stroke_holds_so_its_after_run_lands_in_the_groove_not_along_the_way_home():
+    """The paste still coming after the last retract falls along the move home, beside the
+    crack (the simulator's volume balance counts it on the block's face or off it): the
+    last stroke holds at its end until at most [plan] air_ooze of the plan's volume is to
+    come after the retract; strokes before it do not hold (the arm reaches the next start
+    in about a second)."""
+    from crackfill.sim.station import station_specimen
+
+    specimen = station_specimen(STATION)
+    along = np.arange(0.010, 0.150 + 1e-9, 0.005)
+    x0 = specimen.centerline(0, 0.005)[0, 0]
+    P = CENTRE + np.column_stack([x0 + along, np.zeros_like(along), np.zeros_like(along)])
+    area = np.array([float(specimen.area(0, x)) for x in along])
+    halves = [refined(P[:14], area[:14]), refined(P[15:], area[15:])]
+    spill, after = {}, {}
+    held = 0.002
+    for air in (held, 1.0):
+        station = with_plan(air_ooze=air)
+        result = plan(halves, MODEL, station)
+        assert result.strokes[0].hold == 0.0
+        dep = _deposit_plan(result, station, specimen)
+        spill[air] = dep.volume_on_surface + dep.volume_off_specimen
+        motion = run_motion(plan_items(result), q_start=result.q_home, dh=STATION.robot.dh,
+                            T_flange_tcp=result.T_flange_tcp)
+        last_retract = [span for span, item in zip(motion.spans, plan_items(result))
+                        if isinstance(item, Move) and item.kind == "movel"][-1]
+        late = dep.t >= last_retract[1]
+        after[air] = float(np.sum(dep.q[late]) * (dep.t[1] - dep.t[0])) / result.volume
+        if air == 1.0:
+            assert result.strokes[-1].hold == 0.0
+        else:
+            assert result.strokes[-1].hold > 0.0
+    assert after[held] <= held * 1.03 < after[1.0] / 2, after
+    assert spill[held] < spill[1.0] - 0.5 * (after[1.0] - after[held]) * result.volume, spill
+    # the stroke chosen last left out (one point): the one before it is last, and holds
+    with pytest.warns(PlanWarning, match="stroke 2 left out"):
+        result = plan(halves + [refined(P[-1:], area[-1:])], MODEL, with_plan(air_ooze=held))
+    assert len(result.strokes) == 2 and result.strokes[0].hold == 0 < result.strokes[1].hold
+
+
 # ---- files and bad input ----------------------------------------------------------------
 
 def test_plan_json_round_trips():
-    result = plan([refined(line(), np.linspace(60e-6, 250e-6, 33))], MODEL, STATION)
+    result = plan([refined(line(), np.linspace(60e-6, 250e-6, 33))], MODEL,
+                  with_plan(air_ooze=0.001))
     again = FillPlan.from_dict(json.loads(result.to_json()))
     assert again.to_json() == result.to_json()
     for a, b in zip(again.strokes, result.strokes):
         np.testing.assert_array_equal(a.poses, b.poses)
         np.testing.assert_array_equal(a.source, b.source)
+        assert a.hold == b.hold
+    assert result.strokes[-1].hold > 0          # the last stroke holds ([plan] air_ooze)
     assert again.cycle_time == result.cycle_time > 0 and again.volume == result.volume > 0
     assert ExtrusionModel.from_dict(again.model).params["Q"] == pytest.approx(Q)
 

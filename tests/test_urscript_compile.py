@@ -8,6 +8,7 @@ golden files (tests/golden/README.md says when that is right).
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import re
 from functools import lru_cache
@@ -135,6 +136,14 @@ def multi_pass_plan() -> FillPlan:
     return _plan([first, second], digital_out=2, analog_out=1)
 
 
+def held_plan() -> FillPlan:
+    """The Y's two strokes, the second holding 0.75 s at its last point before the retract
+    (an adaptive plan's last stroke, see crackfill.plan._hold_last)."""
+    y = y_branch_plan()
+    return dataclasses.replace(y, strokes=(y.strokes[0],
+                                           dataclasses.replace(y.strokes[1], hold=0.75)))
+
+
 def long_plan(n: int = 5000) -> FillPlan:
     """One 5,000-point wavy crack, 0.4 m long (a stress test of the program size)."""
     s = np.linspace(0.0, 1.0, n)
@@ -154,7 +163,7 @@ GOLDEN_CASES = {
 @lru_cache(maxsize=None)
 def _cached_plan(name: str) -> FillPlan:
     return {"straight": straight_plan, "y_branch": y_branch_plan,
-            "multi_pass": multi_pass_plan, "long": long_plan}[name]()
+            "multi_pass": multi_pass_plan, "long": long_plan, "held": held_plan}[name]()
 
 
 def _plan_for(builder) -> FillPlan:
@@ -230,6 +239,8 @@ def _expected_events(plan: FillPlan, strokes=None) -> list[tuple]:
             events.append(("movep", ur(s.poses[i]), s.speed[i], s.blend[i]))
             if i == s.flow_off:
                 events.append(("extruder_off",))
+        if s.hold > 0:
+            events.append(("sleep", s.hold))
         events.append(("movel", ur(s.retract), plan.travel_accel, plan.travel_speed))
     return events + [("extruder_off",), home]
 
@@ -340,7 +351,7 @@ def test_setup_sets_tcp_and_payload_before_any_move():
 
 # --- semantics ---------------------------------------------------------------------------
 
-@pytest.mark.parametrize("builder", [straight_plan, y_branch_plan, multi_pass_plan,
+@pytest.mark.parametrize("builder", [straight_plan, y_branch_plan, multi_pass_plan, held_plan,
                                      pytest.param(long_plan, marks=pytest.mark.slow)])
 def test_program_does_what_the_plan_says_in_order(builder):
     plan = _plan_for(builder)
@@ -348,7 +359,7 @@ def test_program_does_what_the_plan_says_in_order(builder):
         _assert_events_equal(_events(compile_plan(plan, target=target)), _expected_events(plan))
 
 
-@pytest.mark.parametrize("builder", [straight_plan, y_branch_plan, multi_pass_plan])
+@pytest.mark.parametrize("builder", [straight_plan, y_branch_plan, multi_pass_plan, held_plan])
 def test_the_compiled_program_runs_the_one_lowering_of_its_plan(builder):
     """One lowering: the moves, waits and extruder switches the interpreter runs from the
     compiled script are fillplan.plan_items(plan), which the planner times and the RoboDK

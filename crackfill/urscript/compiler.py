@@ -239,8 +239,10 @@ def _check_inputs(plan: FillPlan, target: str, program_name: str) -> None:
             i = int(bad[0])
             raise CrackfillError(f"{where}: blend at point {i} is {stroke.blend[i]} m; a blend "
                                  "radius cannot be negative")
-        if not (math.isfinite(stroke.dwell) and stroke.dwell >= 0):
-            raise CrackfillError(f"{where}: dwell = {stroke.dwell} s must be 0 or more")
+        for name in ("dwell", "hold"):
+            value = getattr(stroke, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise CrackfillError(f"{where}: {name} = {value} s must be 0 or more")
 
 
 def _process_calls(stroke: PlanStroke, lo: int, hi: int, poses_text: list[str]) -> list[dict]:
