@@ -18,6 +18,8 @@ How :func:`plan` decides
 * Width (adaptive): a crack wider than the bead the calibration measured at the speed that
   lays it gets passes side by side, each laying its share of the section, as many as their
   beads need to cover the width (``_side_by_side``; at most ``[plan] max_passes``).
+  A pass after a crack's first (side by side or extra) starts at whichever of its ends is
+  nearer where the pass before ended.
 * Limits, the lowest wins: TCP speed, joint speeds (Jacobian, JOINT_SPEED_MARGIN), blend
   curvature (:data:`crackfill.motion_paths.BLEND_CENTRIPETAL`), acceleration (speeds reached at
   segment middles: v^2 changes by at most ``2 a`` times the distance between middles, from
@@ -644,9 +646,15 @@ def plan(strokes, model, station, *, speed="adaptive", cracks=None,
                     for lo, hi in _runs(need > p)]
             for c, (j, p, lo, hi) in enumerate(runs):
                 Pj = P if side is None else P + offsets[j][:, None] * side
-                args = (k, stroke, Pj[lo:hi], N[lo:hi], (target / need)[lo:hi],
-                        source[lo:hi], j * layers + p, s, q_stroke, not out and not mine,
-                        notes, (joined[k][0] and lo == 0, joined[k][1] and hi == len(P)))
+                # a pass after the first starts at whichever of its ends is nearer the end of
+                # the one before (no travel back along the crack between passes)
+                way = slice(lo, hi)
+                ends = (joined[k][0] and lo == 0, joined[k][1] and hi == len(P))
+                if mine and (np.linalg.norm(Pj[hi - 1] - mine[-1][0].poses[-1, :3, 3])
+                             < np.linalg.norm(Pj[lo] - mine[-1][0].poses[-1, :3, 3])):
+                    way, ends = slice(hi - 1, lo - 1 if lo else None, -1), ends[::-1]
+                args = (k, stroke, Pj[way], N[way], (target / need)[way], source[way],
+                        j * layers + p, s, q_stroke, not out and not mine, notes, ends)
                 held = k == chosen[-1][0] and c == len(runs) - 1
                 before = dataclasses.replace(notes, skipped=list(notes.skipped))
                 ps, q_stroke, travel, q_eff = _plan_stroke(

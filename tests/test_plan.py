@@ -192,9 +192,13 @@ def test_a_point_needing_more_than_one_pass_gets_a_second_pass():
     area[10:15] = 250e-6                     # over one pass at 6 mm/s (153 mm^2)
     area[25] = 200e-6                        # alone: a neighbour comes along
     result = plan([refined(line(), area)], MODEL, STATION)
-    passes = sorted((s.pass_index, int(s.source[0]), int(s.source[-1])) for s in result.strokes)
+    passes = sorted((s.pass_index, *sorted((int(s.source[0]), int(s.source[-1]))))
+                    for s in result.strokes)
     assert passes[0] == (0, 0, 32)
     assert (1, 10, 14) in passes
+    # a pass after the first starts at its end nearer where the one before ended
+    assert [(int(s.source[0]), int(s.source[-1])) for s in result.strokes][:2] == [(0, 32),
+                                                                                   (14, 10)]
     single = [p for p in passes if p[0] == 1 and p[1] <= 25 <= p[2] and p[1] != 10]
     assert single and single[0][2] - single[0][1] == 1
     shared = np.zeros(33)
@@ -712,6 +716,9 @@ def test_a_crack_wider_than_its_bead_is_laid_by_passes_side_by_side():
     np.testing.assert_allclose(shared, 100e-6, rtol=1e-12)    # each lays half the section
     offsets = sorted(float(np.median(s.points[:, 1] - CENTRE[1])) for s in result.strokes)
     np.testing.assert_allclose(offsets, [-0.008, 0.008], atol=1e-9)     # W / 4 to each side
+    # the second pass comes back from where the first ended, 16 mm across, not 160 along
+    first, second = result.strokes
+    assert np.linalg.norm(second.points[0] - first.points[-1]) < 0.017
     # 50 mm^2 each at 18.4 mm/s: two 18 mm beads cover it; a 10 mm crack is one pass
     assert len(quiet([wide(line(), 100e-6, 0.010)], model, STATION).strokes) == 1
     # a section that two passes would overfill (each under the 46 mm^2 of v_max) is one
