@@ -16,7 +16,10 @@ run from the start would give. bench.json holds one row per run and a summary:
   crackfill's seed-mean groove volume left open and fill error along the whole true crack
   (``fill.truth`` of the run report: the simulator's truth, not crackfill's waypoints);
 * ``coverage_worst``: the smallest over specimens of crackfill's seed-mean ``fill.coverage``
-  (its own re-scan, past the strokes' ends too: :mod:`crackfill.rescan`).
+  (its own re-scan, past the strokes' ends too: :mod:`crackfill.rescan`);
+* ``failed_runs``: the runs that ended in an error (``error`` in the row), and
+  ``skipped_runs``: those a setting stopped with nothing to fill (``skipped`` in the row:
+  every crack a hairline with ``[plan] hairline = "skip"``, :class:`NothingToFill`).
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from crackfill.errors import CrackfillError, CrackfillWarning
+from crackfill.errors import CrackfillError, CrackfillWarning, NothingToFill
 
 __all__ = ["compare", "check_methods", "specimen_files", "default_jobs", "PAPER_FIXED_SPEEDS", "table2", "table3"]
 
@@ -219,9 +222,11 @@ def _row(head: dict, messages: list[str], result) -> dict:
 
 
 def _failed_row(head: dict, exc: CrackfillError) -> dict:
+    """The row of a run that ended in ``exc``: ``skipped`` (its message) where a setting left
+    nothing to fill, else ``error``."""
     return head | {"eps_mean": None, "eps_median": None, "eps_std": None, "coverage": None,
                    "cycle_s": None, "laser_vs_truth_rms_mm": None, "truth": None,
-                   "error": str(exc)}
+                   ("skipped" if isinstance(exc, NothingToFill) else "error"): str(exc)}
 
 
 @contextmanager
@@ -355,6 +360,8 @@ def _row_line(row: dict) -> str:
     head = f"{row['specimen']:<20s} seed {row['seed']:<3d} {row['method']:<19s}"
     if row.get("error"):
         return f"{head} failed: {row['error']}"
+    if row.get("skipped"):
+        return f"{head} skipped: {row['skipped']}"
     truth = row["truth"]
     return (f"{head} eps mean {row['eps_mean']:.3f} median {row['eps_median']:.3f} "
             f"cycle {row['cycle_s']:6.2f} s  laser {row['laser_vs_truth_rms_mm']:.3f} mm  "
@@ -378,6 +385,10 @@ def _summary(runs: list[dict]) -> dict:
     for specimen in dict.fromkeys(r["specimen"] for r in runs):
         mine = [r for r in runs if r["specimen"] == specimen and r["method"] == CRACKFILL]
         paper = [r for r in runs if r["specimen"] == specimen and r["method"] == PAPER]
+        if mine and all(r.get("skipped") for r in mine):
+            # nothing to fill, by the setting (a hairline specimen): not a worst case
+            per_specimen[specimen] = {"skipped": mine[0]["skipped"]}
+            continue
         e_ratio = _mean(mine, "eps_mean") / _mean(paper, "eps_mean")
         c_ratio = _mean(mine, "cycle_s") / _mean(paper, "cycle_s")
         open_fraction = _truth_mean(mine, "open_volume_fraction")
@@ -401,7 +412,8 @@ def _summary(runs: list[dict]) -> dict:
             "eps_mean_dense_worst": worst(dense_worst),
             "coverage_worst": None if worst(coverage_worst) is None else -worst(coverage_worst),
             "per_specimen": per_specimen,
-            "failed_runs": sum(1 for r in runs if r.get("error"))}
+            "failed_runs": sum(1 for r in runs if r.get("error")),
+            "skipped_runs": sum(1 for r in runs if r.get("skipped"))}
 
 
 def table2(bench: dict) -> str:
@@ -416,6 +428,10 @@ def table2(bench: dict) -> str:
         for label in dict.fromkeys(r["method"] for r in runs):
             rows = [r for r in runs if r["specimen"] == specimen and r["method"] == label]
             failed = sum(1 for r in rows if r.get("error"))
+            skipped = [r["skipped"] for r in rows if r.get("skipped")]
+            if skipped and len(skipped) == len(rows):
+                lines.append(f"  {label:<19s} skipped ({len(rows)} runs): {skipped[0]}")
+                continue
             lines.append(f"  {label:<19s} {_mean(rows, 'eps_mean'):9.3f} "
                          f"{_mean(rows, 'eps_std'):7.3f} {_mean(rows, 'eps_median'):7.3f} "
                          f"{_mean(rows, 'cycle_s'):7.2f} {failed:6d} "
@@ -434,7 +450,7 @@ def table3(bench: dict) -> str:
             if not any(r["method"] == label for r in runs):
                 continue                      # not run (bench --methods)
             rows = [r for r in runs if r["specimen"] == specimen and r["method"] == label
-                    and not r.get("error")]
+                    and r.get("truth")]
             if not rows:
                 lines.append(f"{specimen:<20s} {label:<16s} (every run failed)")
                 continue

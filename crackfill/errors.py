@@ -11,6 +11,12 @@ class CrackfillError(Exception):
     """
 
 
+class NothingToFill(CrackfillError):
+    """Every crack was left out by a setting the user chose (hairlines with ``[plan] hairline
+    = "skip"``): the job stops as the station file asks, which is not a failure. The command
+    line prints it as any other error; the bench counts the run as skipped, not failed."""
+
+
 class CrackfillWarning(UserWarning):
     """Something the user should know that does not stop the work (an overfill, a stroke left
     out). The command line prints each as one ``crackfill: warning:`` line."""

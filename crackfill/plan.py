@@ -74,7 +74,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from crackfill import kinematics
-from crackfill.errors import CrackfillError, CrackfillWarning
+from crackfill.errors import CrackfillError, CrackfillWarning, NothingToFill
 from crackfill.fillplan import EXTRUDER_EVENT, OVERFILL_TOL, FillPlan, PlanStroke, plan_items
 from crackfill.flowmatch import PlanSettings, flow_matched, stroke_path
 from crackfill.geometry import tool_orientations
@@ -516,7 +516,7 @@ def _without_hairlines(chosen, model, station) -> list:
     if cfg.hairline == "fill":
         return list(chosen)
     if not keep:
-        raise CrackfillError("every chosen crack is a hairline (see the warnings): nothing "
+        raise NothingToFill("every chosen crack is a hairline (see the warnings): nothing "
                              "this nozzle and paste can fill; set [plan] hairline = \"fill\" "
                              "to lay them anyway")
     return keep

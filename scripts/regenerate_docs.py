@@ -186,9 +186,15 @@ def truth_block(runs: list[dict]) -> str:
             value = sum(values) / len(values) if how == "mean" else max(values)
             text = fmt.format(value)
             cells.append(f"**{text}**" if value > target else text)
-        failed = len(rows) - len(done)
-        why = {r["error"].split(" (")[0].split(";")[0] for r in rows if not r.get("truth")}
-        cells.append(f"{failed} ({', '.join(sorted(why))})" if failed else "0")
+        def reasons(key):
+            return ", ".join(sorted({r[key].split(" (")[0].split(";")[0]
+                                     for r in rows if r.get(key)}))
+        failed = sum(1 for r in rows if r.get("error"))
+        skipped = sum(1 for r in rows if r.get("skipped"))
+        cell = f"{failed} ({reasons('error')})" if failed else "0"
+        if skipped:
+            cell += f"; {skipped} skipped by the setting ({reasons('skipped')})"
+        cells.append(cell)
         out += f"| {spec} | " + " | ".join(cells) + " |\n"
     return out
 

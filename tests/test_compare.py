@@ -10,7 +10,7 @@ from conftest import SHORT_CRACK, small_station
 from crackfill import compare
 from crackfill.cli import main
 from crackfill.compare import CRACKFILL, PAPER, _groups, _methods, _summary, table2, table3
-from crackfill.errors import CrackfillError
+from crackfill.errors import CrackfillError, NothingToFill
 from crackfill.extrusion import ExtrusionModel
 from crackfill.sim.station import SimStation
 from crackfill.station import load_station
@@ -53,6 +53,26 @@ def test_a_failed_paper_run_is_not_hidden_in_the_ratio():
     assert summary["eps_ratio_worst"] is None and summary["failed_runs"] == 1
     assert math.isnan(summary["per_specimen"]["a"]["eps_ratio"])
     assert "(every run failed)" in table3({"runs": runs})
+
+
+def test_a_run_a_setting_left_with_nothing_to_fill_is_skipped_not_failed():
+    head = {"specimen": "h", "seed": 0, "method": CRACKFILL}
+    skipped = compare._failed_row(head, NothingToFill("plan: every chosen crack is a hairline"))
+    failed = compare._failed_row(head, CrackfillError("laser: no crack under the line"))
+    assert "error" not in skipped and skipped["skipped"].startswith("plan: every chosen")
+    assert failed["error"].startswith("laser:") and "skipped" not in failed
+    runs = [row("a", 0, CRACKFILL, 0.05, 20), row("a", 0, PAPER, 0.10, 22), skipped,
+            dict(skipped, method=PAPER)]
+    summary = _summary(runs)
+    # the hairline specimen is not a worst case, nor a failure, and it is counted
+    assert summary["failed_runs"] == 0 and summary["skipped_runs"] == 2
+    assert summary["eps_ratio_worst"] == pytest.approx(0.5)
+    assert summary["open_volume_fraction_worst"] == pytest.approx(0.01)
+    assert summary["per_specimen"]["h"] == {"skipped": skipped["skipped"]}
+    assert "skipped (1 runs): plan: every chosen crack is a hairline" in table2({"runs": runs})
+    assert compare._row_line(skipped).endswith("skipped: plan: every chosen crack is a hairline")
+    # a failed run among them still makes the ratio unknown
+    assert _summary(runs + [failed])["failed_runs"] == 1
 
 
 def test_the_speed_bench_and_the_comparison_keep_their_options_apart(capsys, tmp_path):

@@ -66,7 +66,7 @@ def test_the_readme_is_a_newcomers_page():
     assert "crackfill run --out" in text
 
 
-def test_the_whole_crack_table_marks_what_misses_its_target_and_counts_failed_runs():
+def test_the_whole_crack_table_marks_what_misses_its_target_and_counts_failed_and_skipped_runs():
     regenerate = _regenerate()
     truth = {"eps_mean_dense": 0.05, "open_volume_fraction": 0.01, "spill_mm3": 5.0,
              "groove_volume_mm3": 1000.0}
@@ -74,7 +74,9 @@ def test_the_whole_crack_table_marks_what_misses_its_target_and_counts_failed_ru
            "laser_vs_truth_rms_mm": 0.1, "cycle_s": 10.0, "ideal_cycle_s": 10.0}
     runs = [run, dict(run, eps_mean=0.25, cycle_s=12.0),
             dict(run, specimen="b", truth=None, eps_mean=None,
-                 error="plan: every chosen crack is a hairline (see the warnings): ..."),
+                 skipped="plan: every chosen crack is a hairline (see the warnings): ..."),
+            dict(run, specimen="b", truth=None, eps_mean=None,
+                 error="laser: no crack under the line; ..."),
             dict(run, method="paper adaptive", specimen="c")]
     table = regenerate.truth_block(runs).splitlines()
     assert len(table) == 4                         # header, rule, a, b: not the paper's runs
@@ -82,4 +84,5 @@ def test_the_whole_crack_table_marks_what_misses_its_target_and_counts_failed_ru
     assert a[1] == "**0.150**"                     # eps mean over the seeds, over 0.10
     assert a[4] == "0.50"                          # spill: the worst seed, % of the groove
     assert a[6] == "**1.200**"                     # cycle / ideal: the worst seed
-    assert table[3].endswith("| 1 (plan: every chosen crack is a hairline) |")
+    assert table[3].endswith("| 1 (laser: no crack under the line); 1 skipped by the setting "
+                             "(plan: every chosen crack is a hairline) |")

@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 from crackfill import kinematics
 from crackfill.cli import main
-from crackfill.errors import CrackfillError
+from crackfill.errors import CrackfillError, NothingToFill
 from crackfill.extrusion import CalibrationRow, ExtrusionModel
 from crackfill.fillplan import EXTRUDER_EVENT, FillPlan, plan_items
 from crackfill.limits import BLEND_DEVIATION_MAX, BLEND_FRACTION, BLEND_TURN_MAX
@@ -682,8 +682,9 @@ def test_a_hairline_is_reported_and_left_out_unless_the_station_fills_it():
     with pytest.warns(PlanWarning, match="laid anyway"):
         filled = plan([wide, hair], MODEL, with_plan(hairline="fill"))
     assert sorted(s.component for s in filled.strokes) == [0, 1]
-    with pytest.warns(PlanWarning), pytest.raises(CrackfillError, match="every chosen crack is "
-                                                                        "a hairline"):
+    # nothing left to fill, by the setting: its own error type (the bench skips, not fails)
+    with pytest.warns(PlanWarning), pytest.raises(NothingToFill, match="every chosen crack is "
+                                                                       "a hairline"):
         plan([hair], MODEL, STATION)
     # a fixed speed is what the user asked for: no hairline rule
     with warnings.catch_warnings():

@@ -112,7 +112,8 @@ def _bench_compare(args: argparse.Namespace) -> int:
         return "n/a (a run failed)" if value is None else f"{value:.3f}"
 
     print(f"\neps_ratio_worst {ratio(summary['eps_ratio_worst'])}, cycle_ratio_worst "
-          f"{ratio(summary['cycle_ratio_worst'])}, failed runs {summary['failed_runs']}; "
+          f"{ratio(summary['cycle_ratio_worst'])}, failed runs {summary['failed_runs']}, "
+          f"skipped by a setting {summary['skipped_runs']}; "
           f"paper's own adaptive eps: 0.305")
     print(f"crackfill against the truth, worst specimen: open_volume_fraction "
           f"{ratio(summary['open_volume_fraction_worst'])}, eps_mean_dense "
