@@ -1,7 +1,5 @@
 """``python -m crackfill`` runs the command line."""
 
-import sys
+from crackfill.cli import console
 
-from crackfill.cli import main
-
-sys.exit(main())
+console()

@@ -386,6 +386,18 @@ def test_output_into_a_closed_pipe_ends_quietly_with_status_1():
         assert err == "", err
 
 
+def test_the_command_ends_at_once_with_its_whole_output_and_status(capsys, tmp_path):
+    """console() leaves with os._exit: what main() printed is all there, piped, and the
+    status is main()'s (0, or 1 for an error)."""
+    for argv, status in ((["station", "list"], 0), (["check", str(tmp_path / "no.script")], 1)):
+        assert main(argv) == status
+        said = capsys.readouterr()
+        child = subprocess.run([sys.executable, "-m", "crackfill", *argv], capture_output=True,
+                               text=True, cwd=REPO, timeout=120)
+        assert (child.returncode, child.stdout, child.stderr) == (status, said.out, said.err)
+        assert said.out or said.err
+
+
 def test_os_errors_that_escape_become_one_line(capsys, monkeypatch):
     """The last line of defence in main(): an OSError, a RecursionError or a UnicodeError
     from anywhere is one line naming the path where it has one."""

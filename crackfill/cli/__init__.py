@@ -24,6 +24,7 @@ or the simulator. Handlers only read their arguments, call a stage and print.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import warnings
 from collections.abc import Sequence
@@ -124,6 +125,27 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _error(f"text that cannot be read or encoded: {exc}")
     except OSError as exc:
         return _error(_os_error_text(exc))
+
+
+def console() -> None:
+    """The ``crackfill`` command and ``python -m crackfill``: :func:`main`, then out of the
+    process at once.
+
+    A ``crackfill run`` leaves about 1.2 GB of arrays and a few thousand modules' objects;
+    the interpreter's own shutdown frees them one by one, 0.3-0.4 s of the few seconds a
+    second run takes (docs/speed.md). By the time main() returns every file is written
+    (atomically, closed), every worker pool joined and stdout flushed, so the process ends
+    with :func:`os._exit` after flushing stderr too. atexit handlers do not run: crackfill
+    registers none, and whatever must be cleaned up is closed by its ``with``. Tests and
+    other callers use :func:`main`, which returns.
+    """
+    status = main()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (BrokenPipeError, ValueError):       # the reader went away, or closed
+            pass
+    os._exit(0 if status is None else int(status))
 
 
 def _error(message: str) -> int:
