@@ -359,17 +359,24 @@ def after_run_hold(model, ex, v_last: float, t_end: float, t_off: float, t_retra
     the retract (over the air moves).
 
     From the dead time ``d`` after the off the flow falls as ``q r_off exp(-(t - t_off - d) /
-    tau)``, so what is still to come at ``T`` is ``q r_off tau exp(-(T - t_off - d) / tau)``:
-    the retract must end at ``T = t_off + d + tau ln(q r_off tau / most)`` or later (at
-    ``t_off + d`` when that tail is ``most`` or less already: a little longer than needed).
-    No hold when the retract ends late enough already.
+    tau)``, so what is still to come at ``T >= t_off + d`` is ``q r_off tau exp(-(T - t_off -
+    d) / tau)``: the retract must end at ``T = t_off + d + tau ln(q r_off tau / most)``. When
+    that tail is ``most`` or less already, ``T`` lies in the dead time, where the flow still
+    runs: found by bisection of :func:`after_run`. No hold when the retract ends late enough
+    already.
     """
-    if after_run(model, ex, v_last, t_end + t_retract, t_off) <= most:
+    start = t_end + t_retract
+    if after_run(model, ex, v_last, start, t_off) <= most:
         return 0.0
     d, lag = ex.dead_time, ex.lag
     end = t_off + d
-    if lag > 0.0:
-        tail = float(model.flow(v_last)) * -math.expm1(-t_off / lag) * lag
-        if tail > most:
-            end += lag * math.log(tail / most)
-    return math.ceil(max(end - t_end - t_retract, 0.0) * 1e3 - 1e-9) / 1e3
+    tail = float(model.flow(v_last)) * -math.expm1(-t_off / lag) * lag if lag > 0.0 else 0.0
+    if tail > most:
+        end += lag * math.log(tail / most)
+    else:
+        lo, hi = start, end
+        for _ in range(50):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if after_run(model, ex, v_last, mid, t_off) > most else (lo, mid)
+        end = hi
+    return math.ceil(max(end - start, 0.0) * 1e3 - 1e-9) / 1e3

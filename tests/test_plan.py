@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from crackfill import kinematics
 from crackfill.cli import main
 from crackfill.errors import CrackfillError, NothingToFill
-from crackfill.extrusion import CalibrationRow, ExtrusionModel
+from crackfill.extrusion import CalibrationRow, ExtrusionModel, after_run, after_run_hold
 from crackfill.fillplan import EXTRUDER_EVENT, FillPlan, plan_items
 from crackfill.limits import BLEND_DEVIATION_MAX, BLEND_FRACTION, BLEND_TURN_MAX
 from crackfill.motion import run_motion
@@ -571,6 +571,21 @@ def test_the_last_stroke_holds_so_its_after_run_lands_in_the_groove_not_along_th
     with pytest.warns(PlanWarning, match="stroke 2 left out"):
         result = plan(halves + [refined(P[-1:], area[-1:])], MODEL, with_plan(air_ooze=held))
     assert len(result.strokes) == 2 and result.strokes[0].hold == 0 < result.strokes[1].hold
+
+
+
+@pytest.mark.parametrize("most", [2e-9, 300e-9, 500e-9])   # m^3: the last in the dead time
+def test_the_hold_is_the_shortest_that_leaves_at_most_the_budget_to_come(most):
+    # 919 mm^3/s, off 0.05 s before the end, the dead time 0.2 s, the lag 0.5 s: 460 mm^3
+    # come after the dead time, 550 after the retract's end
+    ex = STATION.extruder
+    t_end, t_off, t_retract = 7.95, 7.9, 0.05
+    hold = after_run_hold(MODEL, ex, 0.01, t_end, t_off, t_retract, most)
+    later = t_end + t_retract + hold
+    assert after_run(MODEL, ex, 0.01, later, t_off) <= most * (1 + 1e-9)
+    assert after_run(MODEL, ex, 0.01, later - 0.0015, t_off) > most        # 1 ms rounding
+    # a retract that ends late enough already: no hold
+    assert after_run_hold(MODEL, ex, 0.01, later, t_off, t_retract, most) == 0.0
 
 
 # ---- files and bad input ----------------------------------------------------------------
