@@ -21,7 +21,8 @@ from crackfill.errors import CrackfillError
 from crackfill.fileio import read_json, write_atomic
 
 __all__ = ["MODEL_KINDS", "CalibrationRow", "ExtrusionModel", "is_number", "R0_MAX", "delivered",
-           "flow_fraction", "delivered_until", "end_blob", "end_ooze", "after_run", "after_run_hold"]
+           "flow_fraction", "delivered_until", "end_blob", "end_ooze", "after_run",
+           "after_run_hold"]
 
 
 MODEL_KINDS = ("flow", "power")

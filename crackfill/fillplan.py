@@ -14,7 +14,11 @@ For each :class:`PlanStroke`, in order:
    first point along its surface normal), at the plan's joint speed and acceleration.
 2. ``movel`` down to ``poses[0]`` at ``travel_speed``, stopping there (no blend).
 3. Switch the extruder on, then wait ``dwell`` s (priming: the paste takes the extruder's dead
-   time and part of its lag to reach the nozzle).
+   time and part of its lag to reach the nozzle). With ``lead`` > 0 the extruder is switched
+   on ``lead`` s before the TCP reaches ``poses[0]`` instead, and the wait there is
+   ``dwell - lead``: the descent of step 2 runs through the point of :func:`lead_pose`,
+   blended, and the on event, issued right after that move, fires as the TCP enters its
+   blend (the flow-on command is ``dwell`` s before the first process move either way).
 4. For ``i = 1 .. N-1``: a process move to ``poses[i]`` at TCP speed ``speed[i]`` with blend
    radius ``blend[i]`` and acceleration ``process_accel`` (``speed[0]`` and ``blend[0]`` are
    0: point 0 is reached by the approach). ``blend[-1]`` is 0: the stroke ends at rest.
@@ -44,9 +48,10 @@ import numpy as np
 from crackfill.errors import CrackfillError
 from crackfill.fileio import write_atomic
 from crackfill.motion_items import Event, Move, Wait
+from crackfill.motion_paths import time_to
 
 __all__ = ["PLAN_FORMAT", "PlanStroke", "FillPlan", "EXTRUDER_EVENT", "OVERFILL_TOL",
-           "plan_items", "describe", "parse_speed"]
+           "plan_items", "describe", "parse_speed", "lead_pose", "descent_lead_max"]
 
 
 #: Version of the plan file format; bumped when a field changes meaning.
@@ -76,10 +81,15 @@ class PlanStroke:
     flow_off : int
         Index of the point whose move triggers the flow-off event (see the module doc).
     dwell : float
-        Seconds waited at ``poses[0]`` after switching the extruder on.
+        Seconds from the extruder-on command to the first process move (waited at
+        ``poses[0]``, less ``lead``).
     hold : float
         Seconds waited at ``poses[-1]`` before the retract (0: none; older plan files have
         none).
+    lead : float
+        Seconds before the TCP reaches ``poses[0]`` that the extruder is switched on, on the
+        way down (0: at ``poses[0]``; at most ``dwell``). The planner keeps it within the
+        extruder's dead time, so that nothing leaves the nozzle before it is there.
     approach, retract : (4, 4) float
         ``T_base_tcp`` above the first and the last point.
     q_approach : (6,) float
@@ -109,6 +119,7 @@ class PlanStroke:
     pass_index: int = 0
     source: np.ndarray | None = None
     hold: float = 0.0
+    lead: float = 0.0
 
     def __post_init__(self):
         poses = np.asarray(self.poses, dtype=float)
@@ -130,6 +141,9 @@ class PlanStroke:
         object.__setattr__(self, "flow_off", int(self.flow_off))
         object.__setattr__(self, "dwell", float(self.dwell))
         object.__setattr__(self, "hold", float(self.hold))
+        object.__setattr__(self, "lead", float(self.lead))
+        if not 0.0 <= self.lead <= self.dwell:
+            raise ValueError(f"PlanStroke.lead = {self.lead} must be in 0..dwell ({self.dwell})")
         for name in ("approach", "retract"):
             value = np.asarray(getattr(self, name), dtype=float)
             if value.shape != (4, 4):
@@ -153,9 +167,10 @@ class PlanStroke:
         return float(np.linalg.norm(np.diff(self.points, axis=0), axis=1).sum())
 
     def to_dict(self) -> dict:
-        """The stroke's plan.json entry; ``hold_s`` only when it holds (a plan without holds
-        keeps the file, and so the digest, it had before holds existed)."""
+        """The stroke's plan.json entry; ``hold_s`` and ``lead_s`` only when above 0 (a plan
+        without them keeps the file, and so the digest, it had before they existed)."""
         hold = {"hold_s": self.hold} if self.hold > 0 else {}
+        hold |= {"lead_s": self.lead} if self.lead > 0 else {}
         return {
             "component": self.component, "pass_index": self.pass_index,
             "poses": self.poses.tolist(), "speed_m_s": self.speed.tolist(),
@@ -173,7 +188,8 @@ class PlanStroke:
                    flow_off=data["flow_off"], dwell=data["dwell_s"], approach=data["approach"],
                    retract=data["retract"], q_approach=data["q_approach_rad"],
                    component=data["component"], pass_index=data["pass_index"],
-                   source=data["source"], hold=data.get("hold_s", 0.0))
+                   source=data["source"], hold=data.get("hold_s", 0.0),
+                   lead=data.get("lead_s", 0.0))
 
 
 @dataclass(frozen=True, eq=False)
@@ -366,9 +382,16 @@ def _program(plan_: FillPlan) -> tuple[list, list[str]]:
     for k, s in enumerate(p.strokes):
         name = f"plan stroke {k}"
         add(Move("movej", s.q_approach, v=p.joint_speed, a=p.joint_accel), f"{name} approach")
-        add(Move("movel", s.poses[0], v=p.travel_speed, a=p.travel_accel), f"{name} down")
-        add(extruder(True), f"{name} flow on")
-        add(Wait(s.dwell), f"{name} dwell")
+        if s.lead > 0.0:
+            T_on, r_on = lead_pose(p, s)
+            add(Move("movel", T_on, v=p.travel_speed, a=p.travel_accel, r=r_on),
+                f"{name} down, to where the flow goes on")
+            add(extruder(True), f"{name} flow on")
+            add(Move("movel", s.poses[0], v=p.travel_speed, a=p.travel_accel), f"{name} down")
+        else:
+            add(Move("movel", s.poses[0], v=p.travel_speed, a=p.travel_accel), f"{name} down")
+            add(extruder(True), f"{name} flow on")
+        add(Wait(s.dwell - s.lead), f"{name} dwell")
         for i in range(1, len(s.poses)):
             add(Move("movep", s.poses[i], v=float(s.speed[i]), a=p.process_accel,
                      r=float(s.blend[i])), f"{name} point {i}")
@@ -422,3 +445,44 @@ def describe(plan_: FillPlan) -> str:
         f"  cycle     {plan_.cycle_time:.1f} s, material {plan_.volume * 1e9:.0f} mm^3",
     ]
     return "\n".join(lines)
+
+
+#: Blend radius (m) of the point on the descent where the flow goes on (:func:`lead_pose`):
+#: small, so the event fires where the point says.
+ON_BLEND = 0.001
+
+
+def descent_lead_max(plan_: FillPlan, stroke: PlanStroke) -> float:
+    """The longest ``lead`` (s) the stroke's descent allows: the time its last three
+    quarters take (the on point's blend stays inside the move)."""
+    H, v, a = _descent(plan_, stroke)
+    return time_to(H, H, v, a) - time_to(0.25 * H, H, v, a)
+
+
+def lead_pose(plan_: FillPlan, stroke: PlanStroke) -> tuple[np.ndarray, float]:
+    """The target the descent runs through when ``stroke.lead > 0``, and its blend radius:
+    the TCP enters that blend ``lead`` s before it reaches ``poses[0]`` (the descent timed
+    as one ``movel`` from rest at ``approach`` to rest at ``poses[0]``, as
+    :func:`crackfill.motion.run_motion` times it; the blend of two moves along one line
+    does not slow it)."""
+    H, v, a = _descent(plan_, stroke)
+    total = time_to(H, H, v, a)
+    if not 0.0 < stroke.lead <= descent_lead_max(plan_, stroke) * (1 + 1e-9):
+        raise ValueError(f"PlanStroke.lead = {stroke.lead} s: the descent allows "
+                         f"0..{descent_lead_max(plan_, stroke):.3f} s")
+    lo, hi = 0.0, H          # the distance left to poses[0] when lead s are left
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if total - time_to(H - mid, H, v, a) < stroke.lead else (lo, mid)
+    left = 0.5 * (lo + hi)
+    r = min(ON_BLEND, 0.5 * left, 0.5 * (H - left))
+    p0, top = stroke.poses[0][:3, 3], stroke.approach[:3, 3]
+    T = stroke.poses[0].copy()
+    T[:3, 3] = p0 + (top - p0) / H * (left - r)
+    return T, r
+
+
+def _descent(plan_: FillPlan, stroke: PlanStroke) -> tuple[float, float, float]:
+    """Length (m), speed and acceleration of a stroke's ``movel`` down to ``poses[0]``."""
+    H = float(np.linalg.norm(stroke.approach[:3, 3] - stroke.poses[0][:3, 3]))
+    return H, float(plan_.travel_speed), float(plan_.travel_accel)

@@ -364,9 +364,10 @@ def lay_sections_once(refined: list[RefinedStroke], sensors,
     segment of its crack's strokes (its own stroke's other legs included) stays to fill.
     Points whose line (half the stroke's median measured width either side) reaches nearer
     to another segment are scanned again and keep that share of their measured section
-    (depth-weighted). Every stretch of groove is then laid by the stroke that runs along it;
-    a straight or gently curved stretch (curvature radius above its half width) keeps its
-    whole section. ``sensors`` has ``profile(T_base_flange)``.
+    (the open area below their own surface point that lies nearest their own segments,
+    over the section). Every stretch of groove is then laid by the stroke that runs along
+    it; a straight or gently curved stretch (curvature radius above its half width) keeps
+    its whole section. ``sensors`` has ``profile(T_base_flange)``.
     """
     out = []
     q = None
@@ -465,7 +466,6 @@ def _in_band(P: np.ndarray, stroke: RefinedStroke) -> np.ndarray:
     widths = stroke.width[np.isfinite(stroke.width)]
     half = 0.5 * float(np.median(widths)) if len(widths) else 0.0
     return d.min(axis=1) <= half
-
 
 
 def _owned_area(profile: LaserProfile, surface: float, mine: np.ndarray) -> float:

@@ -75,7 +75,8 @@ import numpy as np
 
 from crackfill import kinematics
 from crackfill.errors import CrackfillError, CrackfillWarning, NothingToFill
-from crackfill.fillplan import EXTRUDER_EVENT, OVERFILL_TOL, FillPlan, PlanStroke, plan_items
+from crackfill.fillplan import (EXTRUDER_EVENT, OVERFILL_TOL, FillPlan, PlanStroke,
+                                descent_lead_max, plan_items)
 from crackfill.flowmatch import PlanSettings, flow_matched, stroke_path
 from crackfill.geometry import tool_orientations
 from crackfill.kinematics.track import track_path
@@ -695,6 +696,8 @@ def plan(strokes, model, station, *, speed="adaptive", cracks=None,
         joint_speed=float(min(cfg.joint_speed, min(station.joint_speed_max))),
         joint_accel=float(cfg.joint_accel), process_accel=float(s.accel),
         q_home=np.array(robot.home, dtype=float), model=model.to_dict())
+    if mode == "adaptive":
+        fill_plan = _with_leads(fill_plan, station.extruder.dead_time)
     items = plan_items(fill_plan)
     motion = run_motion(items, q_start=fill_plan.q_home, dh=robot.dh,
                         T_flange_tcp=fill_plan.T_flange_tcp, limits=robot.limits)
@@ -715,6 +718,20 @@ def plan(strokes, model, station, *, speed="adaptive", cracks=None,
     off = [t for t, value in switches if not value][1:]          # the first is the setup
     volume = float(sum(q * (t1 - t0) for q, t0, t1 in zip(flows, on, off)))
     return dataclasses.replace(fill_plan, cycle_time=motion.duration, volume=volume)
+
+
+def _with_leads(fill_plan: FillPlan, dead_time: float) -> FillPlan:
+    """Each stroke's extruder switched on during its descent, ``lead`` s before it reaches
+    its first point (rounded down to 1 ms): as long as the extruder's dead time, so that the
+    paste reaches the nozzle as it arrives, but no longer than the dwell or the descent's
+    last three quarters. The material's timeline from the on command is unchanged (the
+    dwell counts from it); the robot waits at the first point that much less."""
+    strokes = tuple(
+        dataclasses.replace(s, lead=math.floor(min(dead_time, s.dwell,
+                                                   descent_lead_max(fill_plan, s)) * 1e3
+                                               + 1e-9) / 1e3)
+        for s in fill_plan.strokes)
+    return dataclasses.replace(fill_plan, strokes=strokes)
 
 
 def _volume(P: np.ndarray, area: np.ndarray) -> float:

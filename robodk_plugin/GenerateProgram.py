@@ -10,7 +10,8 @@ resume.script.
 The RoboDK program (setting ``program``) is made from the same lowering as the compiled
 script (crackfill.fillplan.plan_items, the program's semantics): the move home and each stroke's
 approach as joint targets (``movej`` to ``q_home`` and ``q_approach``, so RoboDK takes the
-arm configuration the script takes), the descent, one target per planned point under the
+arm configuration the script takes), the descent (through the point where the flow goes on,
+for a stroke switched on on the way down), one target per planned point under the
 frame "Crack Repair targets" at its planned speed (mm/s) and blend (mm), the priming dwell
 as a pause, the extruder output switched where the plan switches it, the retract and the
 move home. It is for preview: the robot runs the script.
@@ -51,10 +52,12 @@ def _plan(session):
 
 def _target_names(first: int, strokes) -> list[str]:
     """Names of the preview's targets in the order of plan_items' moves: home, per stroke
-    (numbered as in the whole plan) its approach, its points, its retract, home."""
+    (numbered as in the whole plan) its approach, where the flow goes on during the descent
+    (a stroke with a lead), its points, its retract, home."""
     names = ["home start"]
     for k, stroke in enumerate(strokes, start=first):
-        names += [f"s{k} approach"] + [f"s{k} p{i}" for i in range(len(stroke.poses))]
+        names += [f"s{k} approach"] + ([f"s{k} flow on"] if stroke.lead > 0 else [])
+        names += [f"s{k} p{i}" for i in range(len(stroke.poses))]
         names.append(f"s{k} retract")
     return names + ["home end"]
 

@@ -96,8 +96,9 @@ def laid(result, station=STATION):
                       motion.arrive))
     process = [i for i, item in enumerate(items) if isinstance(item, Move)
                and item.kind == "movep"]
+    ups = [s.retract for s in result.strokes]
     retracts = [i for i, item in enumerate(items) if isinstance(item, Move)
-                and item.kind == "movel"][1::2]
+                and item.kind == "movel" and any(np.array_equal(item.target, T) for T in ups)]
     out, first = [], 0
     for k, s in enumerate(result.strokes):
         n = len(s.poses)
@@ -438,15 +439,23 @@ def test_plan_items_follow_the_program_semantics_and_give_the_cycle_time():
     off, on = Event(EXTRUDER_EVENT, (0, False)), Event(EXTRUDER_EVENT, (0, True))
     assert items[0] == off and items[1].kind == "movej"
     np.testing.assert_allclose(items[1].target, result.q_home)
-    i = 2
+    i, leads = 2, []
     for s in result.strokes:
-        approach, down, flow_on, dwell = items[i:i + 4]
+        approach, via, flow_on, down, dwell = items[i:i + 5]
         assert approach.kind == "movej" and np.array_equal(approach.target, s.q_approach)
         assert approach.v == result.joint_speed and approach.a == result.joint_accel
+        # the flow goes on during the descent, the extruder's dead time before point 0
+        assert s.lead == STATION.extruder.dead_time and s.lead <= s.dwell
+        assert via.kind == "movel" and via.r > 0 and np.array_equal(via.target[:3, :3],
+                                                                    s.poses[0][:3, :3])
+        np.testing.assert_allclose(np.cross(via.target[:3, 3] - s.poses[0][:3, 3],
+                                            s.approach[:3, 3] - s.poses[0][:3, 3]), 0,
+                                   atol=1e-12)                    # on the line down
         assert down.kind == "movel" and np.array_equal(down.target, s.poses[0]) and down.r == 0
-        assert down.v == result.travel_speed and down.a == result.travel_accel
-        assert flow_on == on and dwell == Wait(s.dwell)
-        i += 4
+        assert down.v == via.v == result.travel_speed and down.a == result.travel_accel
+        assert flow_on == on and dwell == Wait(s.dwell - s.lead)
+        leads.append((i + 2, i + 3))
+        i += 5
         for j in range(1, len(s.poses)):
             m = items[i]
             assert m.kind == "movep" and np.array_equal(m.target, s.poses[j])
@@ -464,6 +473,13 @@ def test_plan_items_follow_the_program_semantics_and_give_the_cycle_time():
     switches = [(t, e.value[1]) for t, e in motion.events if e.name == EXTRUDER_EVENT]
     on_time = sum(t1 - t0 for (t0, a), (t1, b) in zip(switches[1::2], switches[2::2]))
     assert result.volume == pytest.approx(Q * on_time, rel=1e-9)
+    # each on event fires lead s before the TCP reaches point 0, and the process moves start
+    # dwell s after it (to the interpreter's 2 ms ticks: one, and one more for the wait)
+    moves = [j for j, item in enumerate(items) if isinstance(item, Move)]
+    arrive = dict(zip(moves, motion.arrive))
+    for s, (t_on, _), (on_item, down) in zip(result.strokes, switches[1::2], leads):
+        assert arrive[down] - t_on == pytest.approx(s.lead, abs=0.0021)
+        assert motion.spans[down + 2][0] - t_on == pytest.approx(s.dwell, abs=0.0041)
     assert all(isinstance(item, (Move, Wait, Event)) for item in items)
 
 

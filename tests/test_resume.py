@@ -141,8 +141,10 @@ def test_stroke_k_primes_as_a_first_stroke(three_strokes):
     own = fill.strokes[2].dwell
     text = compile_plan(fill, from_stroke=3, first_dwell_extra=0.25)
     block = text[text.index("  # == stroke 3/3"):]
-    dwell = re.search(r"extruder_on\(\)\n  sleep\(([0-9.]+)\)", block)
-    assert float(dwell.group(1)) == pytest.approx(own + 0.25, abs=5e-4)
+    # on during the descent, lead s before point 0: the wait there is the rest of the dwell
+    lead = fill.strokes[2].lead
+    dwell = re.search(r"extruder_on\(\)\n(?:  movel\([^\n]*\)\n)?  sleep\(([0-9.]+)\)", block)
+    assert float(dwell.group(1)) == pytest.approx(own + 0.25 - lead, abs=5e-4)
     assert f"dwell {own + 0.25:.3f} s = its {own:.3f} s + first_dwell_extra 0.250 s" in text
     # the approach of stroke 3: its movej, then the descent to its first point
     assert resume_stroke(fill, 3, 0.25).q_approach is fill.strokes[2].q_approach

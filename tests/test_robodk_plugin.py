@@ -359,9 +359,11 @@ def test_generate_program(cell):
     (prog,) = standin.named("Crack Repair fill", PROGRAM)
     ins = prog.data["instructions"]
     moves = [i for i in ins if i[0] in ("movej", "movel")]
-    # the compiled script's lowering (plan_items): home, per stroke approach, points and
-    # retract, home
-    assert len(moves) == sum(len(s.poses) + 2 for s in plan.strokes) + 2
+    # the compiled script's lowering (plan_items): home, per stroke approach, where the flow
+    # goes on during the descent (an adaptive plan's lead), points and retract, home
+    assert all(s.lead > 0 for s in plan.strokes)
+    assert len(moves) == sum(len(s.poses) + 3 for s in plan.strokes) + 2
+    assert standin.items[moves[2][1]].name == "CR s1 flow on"
     joint_moves = [standin.items[i[1]] for i in moves if i[0] == "movej"]
     assert [t.name for t in joint_moves] == ["CR home start"] + [
         f"CR s{k} approach" for k in range(1, len(plan.strokes) + 1)] + ["CR home end"]
@@ -370,9 +372,11 @@ def test_generate_program(cell):
                                np.degrees(plan.strokes[0].q_approach), atol=1e-9)
     np.testing.assert_allclose(joint_moves[0].data["joints_deg"], np.degrees(plan.q_home),
                                atol=1e-9)
-    # the priming dwell of each stroke as a pause (ms)
-    np.testing.assert_allclose([i[1] for i in ins if i[0] == "pause"],
-                               [s.dwell * 1e3 for s in plan.strokes], atol=1e-3)
+    # the priming dwell of each stroke (less its lead) and a hold as pauses (ms)
+    np.testing.assert_allclose(
+        [i[1] for i in ins if i[0] == "pause"],
+        [ms for s in plan.strokes for ms in [(s.dwell - s.lead) * 1e3]
+         + ([s.hold * 1e3] if s.hold > 0 else [])], atol=1e-3)
     # per-point speeds in mm/s: the speed set before each process move is the plan's
     expected = [v * 1e3 for s in plan.strokes for v in s.speed[1:]]
     got, speed = [], None
@@ -389,7 +393,7 @@ def test_generate_program(cell):
     assert [i[2] for i in ins if i[0] == "do"] == ["0"] + ["1", "0"] * len(plan.strokes) + ["0"]
     assert {i[1] for i in ins if i[0] == "do"} == {str(station.extruder.digital_out)}
     # each Cartesian target is its plan pose, in the robot base frame
-    first = standin.items[moves[2][1]]
+    first = standin.items[moves[3][1]]
     assert first.name == "CR s1 p0"
     T = np.linalg.solve(base_m(standin), abs_m(standin, first))
     np.testing.assert_allclose(T, plan.strokes[0].poses[0], atol=1e-9)
@@ -440,7 +444,7 @@ def test_generate_program_resumes_from_a_stroke(cell):
         assert FillPlan.load(work / "plan.json").digest() == plan.digest()   # kept as it ran
         (prog,) = standin.named("Crack Repair fill", PROGRAM)
         moves = [i for i in prog.data["instructions"] if i[0] in ("movej", "movel")]
-        assert len(moves) == len(plan.strokes[1].poses) + 4
+        assert len(moves) == len(plan.strokes[1].poses) + 5         # its lead's point too
         assert standin.items[moves[1][1]].name == "CR s2 approach"
         if _has_upload():
             result = run_action("SendToRobot", standin.port)   # no robot_host: refused

@@ -19,7 +19,7 @@ import pytest
 
 from crackfill import geometry, kinematics
 from crackfill.errors import CrackfillError
-from crackfill.fillplan import FillPlan, PlanStroke
+from crackfill.fillplan import FillPlan, PlanStroke, lead_pose
 from crackfill.station import load_station
 from crackfill.urscript import compiler, formats
 from crackfill.urscript.compiler import compile_plan, compile_programs, program_stats
@@ -137,11 +137,13 @@ def multi_pass_plan() -> FillPlan:
 
 
 def held_plan() -> FillPlan:
-    """The Y's two strokes, the second holding 0.75 s at its last point before the retract
-    (an adaptive plan's last stroke, see crackfill.plan._hold_last)."""
+    """The Y's two strokes in the form an adaptive plan has: the flow on 0.2 s (the dead
+    time) before each first point, on the way down, and the second stroke holding 0.75 s at
+    its last point before the retract (crackfill.plan._with_leads, _hold_last)."""
     y = y_branch_plan()
-    return dataclasses.replace(y, strokes=(y.strokes[0],
-                                           dataclasses.replace(y.strokes[1], hold=0.75)))
+    return dataclasses.replace(y, strokes=(
+        dataclasses.replace(y.strokes[0], lead=0.2),
+        dataclasses.replace(y.strokes[1], lead=0.2, hold=0.75)))
 
 
 def long_plan(n: int = 5000) -> FillPlan:
@@ -155,6 +157,7 @@ GOLDEN_CASES = {
     "straight.script": (straight_plan, "socket"),
     "straight_pendant.script": (straight_plan, "pendant"),
     "y_branch.script": (y_branch_plan, "socket"),
+    "y_branch_adaptive.script": (held_plan, "socket"),
     "multi_pass.script": (multi_pass_plan, "socket"),
     "long_5000.script": (long_plan, "socket"),
 }
@@ -205,8 +208,10 @@ def _events(text: str, name: str = "crackfill_fill") -> list[tuple]:
         if m := re.fullmatch(rf"movej\((\[[^\]]*\]), a=({_NUM}), v=({_NUM})\)", stmt):
             q = np.array([float(v) for v in m[1][1:-1].split(", ")])
             events.append(("movej", q, float(m[2]), float(m[3])))
-        elif m := re.fullmatch(rf"movel\((p\[[^\]]*\]), a=({_NUM}), v=({_NUM})\)", stmt):
-            events.append(("movel", geometry.parse_ur_pose(m[1]), float(m[2]), float(m[3])))
+        elif m := re.fullmatch(rf"movel\((p\[[^\]]*\]), a=({_NUM}), v=({_NUM})(?:, r=({_NUM}))?\)",
+                               stmt):
+            events.append(("movel", geometry.parse_ur_pose(m[1]), float(m[2]), float(m[3]),
+                           float(m[4] or 0.0)))
         elif m := re.fullmatch(r"crackfill_process\((\d+), \[(.*)\], \[(.*)\], \[(.*)\]\)",
                                stmt):
             poses = [geometry.parse_ur_pose(p) for p in _POSE.findall(m[2])]
@@ -232,16 +237,21 @@ def _expected_events(plan: FillPlan, strokes=None) -> list[tuple]:
     for k in strokes or range(1, n + 1):
         s = plan.strokes[k - 1]
         events += [("text", f"stroke {k}/{n}"),
-                   ("movej", s.q_approach, plan.joint_accel, plan.joint_speed),
-                   ("movel", ur(s.poses[0]), plan.travel_accel, plan.travel_speed),
-                   ("extruder_on",), ("sleep", s.dwell)]
+                   ("movej", s.q_approach, plan.joint_accel, plan.joint_speed)]
+        down = ("movel", ur(s.poses[0]), plan.travel_accel, plan.travel_speed, 0.0)
+        if s.lead > 0:           # on during the descent, at the blend of lead_pose
+            T_on, r_on = lead_pose(plan, s)
+            events += [("movel", ur(T_on), plan.travel_accel, plan.travel_speed, r_on),
+                       ("extruder_on",), down, ("sleep", s.dwell - s.lead)]
+        else:
+            events += [down, ("extruder_on",), ("sleep", s.dwell)]
         for i in range(1, len(s.poses)):
             events.append(("movep", ur(s.poses[i]), s.speed[i], s.blend[i]))
             if i == s.flow_off:
                 events.append(("extruder_off",))
         if s.hold > 0:
             events.append(("sleep", s.hold))
-        events.append(("movel", ur(s.retract), plan.travel_accel, plan.travel_speed))
+        events.append(("movel", ur(s.retract), plan.travel_accel, plan.travel_speed, 0.0))
     return events + [("extruder_off",), home]
 
 

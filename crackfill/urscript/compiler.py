@@ -17,8 +17,8 @@ Program form
 Process moves are data-driven: each stroke passes its waypoints to one helper function,
 ``crackfill_process(n, poses, speeds, blends)``, in calls of at most :data:`POINTS_PER_CALL`
 points, and the helper's ``while`` loop issues one ``movep`` per point. A program therefore
-holds 3 motion statements per stroke plus 3, whatever the number of points, and its lines
-stay short. A plan too big for one program (:data:`MAX_MOTION_STATEMENTS`,
+holds 3 motion statements per stroke (4 with a ``lead``) plus 3, whatever the number of
+points, and its lines stay short. A plan too big for one program (:data:`MAX_MOTION_STATEMENTS`,
 :data:`MAX_PROGRAM_BYTES`) is split at stroke boundaries by :func:`compile_programs`.
 """
 
@@ -34,7 +34,7 @@ import numpy as np
 
 import crackfill
 from crackfill.errors import CrackfillError
-from crackfill.fillplan import FillPlan, PlanStroke
+from crackfill.fillplan import FillPlan, PlanStroke, descent_lead_max, lead_pose
 from crackfill.motion_items import Event, Move, Wait
 from crackfill.urscript import interpret
 from crackfill.urscript.check import check, incomplete
@@ -239,10 +239,14 @@ def _check_inputs(plan: FillPlan, target: str, program_name: str) -> None:
             i = int(bad[0])
             raise CrackfillError(f"{where}: blend at point {i} is {stroke.blend[i]} m; a blend "
                                  "radius cannot be negative")
-        for name in ("dwell", "hold"):
+        for name in ("dwell", "hold", "lead"):
             value = getattr(stroke, name)
             if not (math.isfinite(value) and value >= 0):
                 raise CrackfillError(f"{where}: {name} = {value} s must be 0 or more")
+        if stroke.lead > 0 and stroke.lead > descent_lead_max(plan, stroke) * (1 + 1e-9):
+            raise CrackfillError(f"{where}: lead = {stroke.lead} s is longer than its descent "
+                                 f"allows ({descent_lead_max(plan, stroke):.3f} s); make the "
+                                 "plan again with 'crackfill plan'")
 
 
 def _process_calls(stroke: PlanStroke, lo: int, hi: int, poses_text: list[str]) -> list[dict]:
@@ -259,6 +263,16 @@ def _process_calls(stroke: PlanStroke, lo: int, hi: int, poses_text: list[str]) 
     return calls
 
 
+def _on_context(plan: FillPlan, stroke: PlanStroke) -> dict | None:
+    """Where the flow goes on, on the way down, when the stroke has a ``lead``
+    (:func:`crackfill.fillplan.lead_pose`): the pose, its blend and height above point 0."""
+    if stroke.lead <= 0:
+        return None
+    T, r = lead_pose(plan, stroke)
+    height = float(np.linalg.norm(T[:3, 3] - stroke.poses[0][:3, 3])) + r
+    return {"pose": T, "blend": r, "height_mm": fixed(height * 1e3, 1)}
+
+
 def _stroke_block(plan: FillPlan, k: int, stroke: PlanStroke) -> str:
     """The program text of stroke ``k`` (1-based), indented for the def's body."""
     n = len(stroke.poses)
@@ -271,6 +285,7 @@ def _stroke_block(plan: FillPlan, k: int, stroke: PlanStroke) -> str:
         "v_min_mm_s": fixed(float(stroke.speed[1:].min()) * 1e3, 1),
         "v_max_mm_s": fixed(float(stroke.speed[1:].max()) * 1e3, 1),
         "flow_off_blend_mm": fixed(r_off * 1e3, 3),
+        "on": _on_context(plan, stroke),
         "before": _process_calls(stroke, 1, off + 1, poses_text),
         "after": _process_calls(stroke, off + 1, n, poses_text),
     }
