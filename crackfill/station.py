@@ -389,6 +389,12 @@ class CalibrationConfig:
                              default=0.3, gt=0.0)
     joint_accel: float = key("joint_accel_rad_s2", doc="leading-joint acceleration of that "
                              "movej, rad/s^2", default=1.4, gt=0.0)
+    runs: int = key(
+        "runs", doc="times the strips program is run, each on a clean plate; Table 1 pools "
+        "their profiles, so one run's own flow (the paste's run-to-run scatter) weighs 1/runs "
+        "in the model (the simulator runs them; with recorded profiles, one run's)",
+        default=1, ge=1, le=10,
+    )
     settle_lags: float = key(
         "settle_lags", doc="the extruder is switched on early enough that the flow is within "
         "exp(-settle_lags) of steady where the scans start (dead time + this many lags)",

@@ -38,8 +38,9 @@ from crackfill.trajectory import Trajectory
 
 __all__ = ["Strip", "StripMeasurement", "CalibrationRun", "surface_pose",
            "check_speeds", "strip_layout", "check_layout", "strip_joints",
-           "scan_poses", "MIN_ROW_PROFILES", "measure_strip", "run_strips", "profiles_csv",
-           "speed_file_name", "load_strip_profiles", "rows_from_profiles", "strips_script"]
+           "scan_poses", "MIN_ROW_PROFILES", "measure_strip", "run_strips", "pool_runs",
+           "profiles_csv", "speed_file_name", "load_strip_profiles", "rows_from_profiles",
+           "strips_script"]
 from crackfill.urscript.compiler import compile_calibration
 from crackfill.urscript.interpret import interpret
 
@@ -330,8 +331,9 @@ class CalibrationRun:
     """A calibration carried out: the strips, their program and its timed trajectory, the
     profiles, Table 1 and the fit.
 
-    ``executed`` is what the cell's ``execute`` returned (the simulator's
-    :class:`~crackfill.sim.deposition.Deposit`, with the run's true flow ``q_run``).
+    ``executed`` holds what the cell's ``execute`` returned, one per run of the program
+    (the simulator's :class:`~crackfill.sim.deposition.Deposit`, with the run's true flow
+    ``q_run``); several runs are pooled by :func:`pool_runs`.
     """
 
     strips: tuple[Strip, ...]
@@ -340,7 +342,7 @@ class CalibrationRun:
     profiles: tuple[tuple, ...]
     measurements: tuple[StripMeasurement, ...]
     fit: CalibrationFit
-    executed: object = None
+    executed: tuple = ()
 
     @property
     def rows(self) -> tuple[CalibrationRow, ...]:
@@ -400,7 +402,29 @@ def run_strips(station, cell, speeds: Sequence[float] | None = None, *,
             + (f" ({failed} without a bead)" if failed else ""))
     result = fit_models([m.row for m in measurements], source=source)
     return CalibrationRun(strips, script, trajectory, tuple(profiles), tuple(measurements),
-                          result, executed)
+                          result, (executed,))
+
+
+def pool_runs(runs: Sequence[CalibrationRun], *, source: str = "") -> CalibrationRun:
+    """Several runs of one strips program (``[calibration] runs``) as one calibration: per
+    strip the profiles and measurements of every run, Table 1 and the fit over them all.
+
+    Each run of a paste through an extruder has a flow of its own (run-to-run scatter); one
+    run's Table 1 carries its run's draw into the model, and every fill with it. Pooling
+    ``n`` runs' profiles weighs each run alike (each strip has as many profiles in every
+    run) and divides that scatter's effect by about ``sqrt(n)``.
+    """
+    first = runs[0]
+    if any(r.script != first.script for r in runs[1:]):
+        raise CrackfillError("calibration runs to pool must run one program (the same "
+                             "station, speeds and layout)")
+    profiles = tuple(sum(group, ()) for group in zip(*(r.profiles for r in runs)))
+    measurements = tuple(
+        StripMeasurement(group[0].speed, sum((m.measurements for m in group), ()))
+        for group in zip(*(r.measurements for r in runs)))
+    result = fit_models([m.row for m in measurements], source=source)
+    return CalibrationRun(first.strips, first.script, first.trajectory, profiles,
+                          measurements, result, sum((r.executed for r in runs), ()))
 
 
 #: File name of a strip's profiles: ``speed_<mm/s>.csv`` (``speed_6.csv``, ``speed_7.5.csv``).

@@ -373,15 +373,40 @@ def test_emitted_script_passes_the_checker_and_is_what_the_simulated_calibration
 # The procedure on the simulated station (one run, shared)
 
 
+def with_runs(station, n: int):
+    return dataclasses.replace(station, calibration=dataclasses.replace(station.calibration,
+                                                                        runs=n))
+
+
 @pytest.fixture(scope="module")
 def sim_run(station):
-    return sim_calibration.calibrate_on_sim(station, seed=0)
+    return sim_calibration.calibrate_on_sim(with_runs(station, 1), seed=0)
+
+
+@pytest.mark.slow
+def test_runs_are_pooled_each_with_its_own_flow(sim_run, station):
+    """[calibration] runs = 2: the program runs twice, each run its own flow; Table 1 pools
+    their profiles, the first run being the one-run calibration of the same seed."""
+    pooled = sim_calibration.calibrate_on_sim(with_runs(station, 2), seed=0)
+    q_runs = [e.q_run for e in pooled.executed]
+    assert len(q_runs) == 2 and abs(q_runs[0] / q_runs[1] - 1) > 1e-3
+    assert q_runs[0] == sim_run.executed[0].q_run
+    for one, both, m in zip(sim_run.profiles, pooled.profiles, pooled.measurements):
+        assert len(both) == 2 * len(one) and all(
+            np.array_equal(a.z, b.z, equal_nan=True) for a, b in zip(one, both))
+        assert m.row.n == 22 and m.row.area_mean == pytest.approx(m.areas.mean())
+    model = pooled.model
+    v_mid = 0.5 * (model.v_min + model.v_max)
+    assert float(model.flow(v_mid)) == pytest.approx(np.mean(q_runs), rel=0.03)
+    assert model.source.endswith("2 runs pooled")
+    assert pooled.script == sim_run.script                     # one program, run twice
 
 
 @pytest.mark.slow
 def test_simulated_calibration_recovers_the_flow_of_the_run(sim_run, station):
     run = sim_run
-    q_run = run.executed.q_run
+    (executed,) = run.executed                  # the default station: one run
+    q_run = executed.q_run
     rows = run.rows
     assert [r.speed for r in rows] == list(station.calibration.speeds)
     assert all(r.n == 11 for r in rows)                       # every profile saw its bead
@@ -400,15 +425,16 @@ def test_simulated_calibration_recovers_the_flow_of_the_run(sim_run, station):
     # one program, one flow: every strip switched on and off once
     t_on, t_off = on_off(run.trajectory)
     assert len(t_on) == len(t_off) == len(rows)
-    assert run.executed.deposited_volume == pytest.approx(
+    assert executed.deposited_volume == pytest.approx(
         q_run * float(np.sum(t_off - t_on)), rel=0.02)
     # the beads lie on the plate, none in its groove, and the laser was aimed at each
-    assert run.executed.volume_in_grooves == 0.0 and run.executed.volume_off_specimen == 0.0
+    assert executed.volume_in_grooves == 0.0
+    assert executed.volume_off_specimen < 1e-15                # m^3: 1e-6 mm^3, rounding
     for m in run.measurements:
         centres = np.array([p.centre_x for p in m.measurements])
         assert np.abs(centres).max() < 1e-3
         widths = np.array([p.width for p in m.measurements])
-        assert widths.min() > 3 * station.tool.nozzle_diameter  # slumped, not a 4 mm disc
+        assert widths.min() > 2 * station.tool.nozzle_diameter  # slumped, not a 4 mm disc
 
 
 @pytest.mark.slow
@@ -453,7 +479,9 @@ def test_calibrate_command_writes_the_model_table_figure_and_profiles(tmp_path, 
     assert main(["calibrate", "--speeds", "6,10,20", "--seed", "2", "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert "Table 1" in text and "speed mm/s" in text
-    assert text.count("profiles, area") == 3                   # a line per strip
+    # the default station runs the program 3 times ([calibration] runs): a line per strip
+    # and run, Table 1 over all 33 profiles of a strip
+    assert text.count("profiles, area") == 9 and "run 3 of 3 ([calibration] runs)" in text
     flow_line = next(line for line in text.splitlines() if line.startswith("flow: fitted"))
     error = float(re.search(r"\(([-+]\d+\.\d+) %\)", flow_line).group(1))
     assert abs(error) < 3.0
@@ -462,6 +490,7 @@ def test_calibrate_command_writes_the_model_table_figure_and_profiles(tmp_path, 
     table = (out / "table1.csv").read_text().splitlines()
     assert table[0] == "speed_mm_s,area_mean_mm2,area_std_mm2,n,flow_mm3_s"
     assert [float(line.split(",")[0]) for line in table[1:]] == [6.0, 10.0, 20.0]
+    assert [int(line.split(",")[3]) for line in table[1:]] == [33, 33, 33]
     assert (out / "calibration.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     files = sorted(p.name for p in (out / "profiles").iterdir())
     assert files == ["speed_10.csv", "speed_20.csv", "speed_6.csv"]

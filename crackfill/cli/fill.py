@@ -83,11 +83,14 @@ def _calibrate(args: argparse.Namespace) -> int:
     print(f"chosen: {result.note}")
     print("residuals (measured - model):")
     print(cal.residuals_text(result))
-    if run is not None and hasattr(run.executed, "q_run"):
+    if run is not None and all(hasattr(e, "q_run") for e in run.executed):
         v_mid = 0.5 * (model.v_min + model.v_max)
-        q_fit, q_run = float(model.flow(v_mid)), float(run.executed.q_run)
+        q_fit = float(model.flow(v_mid))
+        q_run = sum(float(e.q_run) for e in run.executed) / len(run.executed)
+        each = (" (the runs': " + ", ".join(f"{e.q_run * 1e9:.1f}" for e in run.executed) + ")"
+                if len(run.executed) > 1 else "")
         print(f"flow: fitted {q_fit * 1e9:.1f} mm^3/s at {v_mid * 1e3:g} mm/s, simulated "
-              f"{q_run * 1e9:.1f} mm^3/s ({(q_fit / q_run - 1) * 100:+.2f} %)")
+              f"{q_run * 1e9:.1f} mm^3/s{each} ({(q_fit / q_run - 1) * 100:+.2f} %)")
     out = Path(args.out)
     with output_folder(out) as tmp:  # all files or none
         model.save(tmp / "model.json")

@@ -14,7 +14,8 @@ import numpy as np
 from crackfill import resources
 from crackfill.errors import CrackfillError
 from crackfill.sim.station import SimStation, station_specimen
-from crackfill.strips import CalibrationRun, check_layout, run_strips, strip_layout, surface_pose
+from crackfill.strips import (CalibrationRun, check_layout, pool_runs, run_strips, strip_layout,
+                              surface_pose)
 
 __all__ = ["plate_station", "calibrate_on_sim", "calibrated_model", "check_simulated",
            "PLATE_MARGIN", "CALIBRATION_STREAM"]
@@ -40,12 +41,22 @@ def calibrate_on_sim(station, *, seed: int = 0, speeds: Sequence[float] | None =
     The glue the command line and the workflow call (with :func:`check_simulated`); the
     plate's simulator draws everything from ``default_rng([seed, CALIBRATION_STREAM])``: not
     the stream a fill run of the same seed draws from (``default_rng(seed)``), whose flow
-    would otherwise be the calibration's own.
+    would otherwise be the calibration's own. ``[calibration] runs`` > 1 runs the program
+    that many times, run ``k`` on a clean plate from ``[seed, CALIBRATION_STREAM, k]``, and
+    pools them (:func:`crackfill.strips.pool_runs`).
     """
     plate = _plate_checked(station, speeds)   # run_strips checks the rest (check_layout)
-    sim = SimStation(plate, rng=np.random.default_rng([seed, CALIBRATION_STREAM]))
-    return run_strips(plate, sim, speeds, progress=progress,
-                      source=f"crackfill calibrate: simulated {station.name}, seed {seed}")
+    source = f"crackfill calibrate: simulated {station.name}, seed {seed}"
+    n = station.calibration.runs
+    runs = []
+    for k in range(n):
+        # run k > 0 on a clean plate of its own, with streams of its own
+        stream = [seed, CALIBRATION_STREAM] + ([k] if k else [])
+        if n > 1 and progress is not None:
+            progress(f"run {k + 1} of {n} ([calibration] runs):")
+        sim = SimStation(plate, rng=np.random.default_rng(stream))
+        runs.append(run_strips(plate, sim, speeds, progress=progress, source=source))
+    return runs[0] if n == 1 else pool_runs(runs, source=source + f", {n} runs pooled")
 
 
 def calibrated_model(station, *, seed: int = 0, speeds: Sequence[float] | None = None):
