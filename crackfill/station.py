@@ -392,7 +392,8 @@ class CalibrationConfig:
     runs: int = key(
         "runs", doc="times the strips program is run, each on a clean plate; Table 1 pools "
         "their profiles, so one run's own flow (the paste's run-to-run scatter) weighs 1/runs "
-        "in the model (the simulator runs them; with recorded profiles, one run's)",
+        "in the model (the simulator runs them; recorded runs: a folder each to "
+        "'crackfill calibrate --from-profiles')",
         default=1, ge=1, le=10,
     )
     settle_lags: float = key(

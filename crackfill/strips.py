@@ -482,11 +482,32 @@ def load_strip_profiles(folder) -> dict[float, list]:
     return dict(sorted(out.items()))
 
 
-def rows_from_profiles(folder) -> tuple[list[StripMeasurement], tuple[CalibrationRow, ...]]:
-    """Measure every strip of a profile folder (:func:`load_strip_profiles`): the
-    measurements and Table 1's rows, by speed."""
-    measurements = [measure_strip(p, speed=v, label=f"{Path(folder) / speed_file_name(v)}")
-                    for v, p in load_strip_profiles(folder).items()]
+def rows_from_profiles(*folders) -> tuple[list[StripMeasurement], tuple[CalibrationRow, ...]]:
+    """Measure every strip of one or more profile folders (:func:`load_strip_profiles`; one
+    folder per run of the strips program, ``[calibration] runs``): the measurements and
+    Table 1's rows, by speed, each strip's profiles of every folder pooled.
+
+    Raises
+    ------
+    CrackfillError
+        What :func:`load_strip_profiles` refuses, or folders whose strips' speeds differ
+        (naming both).
+    """
+    loaded = [(Path(f), load_strip_profiles(f)) for f in folders]
+    if not loaded:
+        raise CrackfillError("no folder of strip profiles given")
+    first, speeds = loaded[0][0], sorted(loaded[0][1])
+    for folder, strips in loaded[1:]:
+        if sorted(strips) != speeds:
+            def listed(values):
+                return ", ".join(f"{v * 1e3:g}" for v in sorted(values))
+            raise CrackfillError(f"{folder}: strips at {listed(strips)} mm/s, {first}: at "
+                                 f"{listed(speeds)} mm/s: every run's folder needs the same "
+                                 "speeds (one speed_<mm/s>.csv per strip)")
+    measurements = [
+        measure_strip(sum((tuple(strips[v]) for _, strips in loaded), ()), speed=v,
+                      label=" + ".join(str(f / speed_file_name(v)) for f, _ in loaded))
+        for v in loaded[0][1]]
     return measurements, tuple(m.row for m in measurements)
 
 

@@ -448,6 +448,18 @@ def test_recorded_profiles_give_the_same_table(sim_run, tmp_path):
         assert got.speed == pytest.approx(want.speed)
         assert got.n == want.n
         assert got.area_mean == pytest.approx(want.area_mean, rel=1e-4)
+    # one folder per run ([calibration] runs): each strip's profiles of every folder pooled
+    again = tmp_path / "again"
+    again.mkdir()
+    for path in tmp_path.glob("speed_*.csv"):
+        (again / path.name).write_text(path.read_text())
+    _, both = calstrips.rows_from_profiles(tmp_path, again)
+    assert [r.n for r in both] == [2 * r.n for r in rows]
+    assert [r.area_mean for r in both] == pytest.approx([r.area_mean for r in rows])
+    next(again.glob("speed_*.csv")).unlink()
+    with pytest.raises(CrackfillError, match=r"again: strips at .* mm/s, .*: at .* every "
+                                             "run's folder needs the same speeds"):
+        calstrips.rows_from_profiles(tmp_path, again)
         assert got.area_std == pytest.approx(want.area_std, rel=0.02, abs=2e-9)
     assert fit(rows).kind == sim_run.model.kind
 

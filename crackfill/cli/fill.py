@@ -59,13 +59,13 @@ def _calibrate(args: argparse.Namespace) -> int:
         if args.speeds:
             raise CrackfillError("--speeds and --from-profiles: the speeds come from the file "
                                  "names (speed_<mm/s>.csv); leave --speeds out")
-        print(f"crackfill calibrate: profiles from {args.from_profiles}", flush=True)
-        measurements, rows = strips.rows_from_profiles(args.from_profiles)
+        named = " + ".join(args.from_profiles)
+        print(f"crackfill calibrate: profiles from {named}", flush=True)
+        measurements, rows = strips.rows_from_profiles(*args.from_profiles)
         for m in measurements:
             print(f"  {m.speed * 1e3:g} mm/s: {m.row.n} of {len(m.measurements)} profiles with a "
                   "bead", flush=True)
-        result = cal.fit_models(rows, source=f"crackfill calibrate --from-profiles "
-                                             f"{args.from_profiles}")
+        result = cal.fit_models(rows, source=f"crackfill calibrate --from-profiles {named}")
     else:
         print(f"crackfill calibrate: simulated station {station.name}, seed {args.seed}",
               flush=True)
@@ -207,7 +207,9 @@ def add_commands(sub) -> None:
         "      scans/ holds one CSV per strip named speed_<mm/s>.csv (speed_6.csv, "
         "speed_7.5.csv),\n"
         "      header profile,x_mm,z_mm (or x_mm,z_mm), laser frame, the line across the strip\n"
-        "      and aimed at its centreline, nan where a point has no return",
+        "      and aimed at its centreline, nan where a point has no return\n"
+        "  crackfill calibrate --from-profiles run1/ run2/ run3/ --out cal/\n"
+        "      three runs of the strips program ([calibration] runs), a folder each, pooled",
     )
     calibrate_cmd.add_argument("station", nargs="?", default=None,
                                help="station file or shipped name (default: the default station)")
@@ -217,9 +219,10 @@ def add_commands(sub) -> None:
     calibrate_cmd.add_argument("--out", metavar="DIR", default=None, help="output folder")
     calibrate_cmd.add_argument("--seed", type=seed_arg, default=0,
                                help="random seed of the simulated run (default 0)")
-    calibrate_cmd.add_argument("--from-profiles", metavar="DIR", default=None,
+    calibrate_cmd.add_argument("--from-profiles", metavar="DIR", nargs="+", default=None,
                                help="fit recorded profiles (speed_<mm/s>.csv files) instead of "
-                               "simulating")
+                               "simulating; one folder per run of the strips program "
+                               "([calibration] runs), each strip's profiles pooled")
     calibrate_cmd.add_argument("--emit-script", metavar="FILE", default=None,
                                help="write the URScript program that prints the strips")
     calibrate_cmd.set_defaults(func=_calibrate)
