@@ -409,7 +409,9 @@ def plan_items(plan_: FillPlan) -> list:
     """The program of a plan as motion items (:mod:`crackfill.motion`), as compiled.
 
     Following the module doc: extruder off, ``movej`` home; per stroke ``movej`` to
-    ``q_approach``, ``movel`` down to ``poses[0]``, extruder on, ``Wait(dwell)``, one
+    ``q_approach``, ``movel`` down to ``poses[0]``, extruder on, ``Wait(dwell)`` (with a
+    ``lead``: ``movel`` to :func:`lead_pose` blended, extruder on, ``movel`` on down,
+    ``Wait(dwell - lead)``), one
     ``movep`` per point ``1 .. N-1`` (speed, blend, ``process_accel``) with the extruder-off
     event right after the move to ``poses[flow_off]``, ``Wait(hold)`` when it is above 0,
     ``movel`` up to ``retract``; then
