@@ -107,11 +107,14 @@ class ExtrusionModel:
         return self.params["c"] * v ** -self.params["p"]
 
     def speed(self, area):
-        """Speed (m/s) that lays bead area ``area`` (m^2), not limited to the range."""
+        """Speed (m/s) that lays bead area ``area`` (m^2), not limited to the range; an area
+        of 0 (nothing left to lay there) gives an infinite speed, which the planner clips to
+        the calibrated range."""
         area = np.asarray(area, dtype=float)
-        if self.kind == "flow":
-            return self.params["Q"] / area
-        return (area / self.params["c"]) ** (-1.0 / self.params["p"])
+        with np.errstate(divide="ignore"):
+            if self.kind == "flow":
+                return self.params["Q"] / area
+            return (area / self.params["c"]) ** (-1.0 / self.params["p"])
 
     def bead_width(self, v):
         """Bead width (m) at speed ``v`` (m/s) as the calibration measured it: interpolated

@@ -604,6 +604,17 @@ def test_the_hold_is_the_shortest_that_leaves_at_most_the_budget_to_come(most):
     assert after_run_hold(MODEL, ex, 0.01, later, t_off, t_retract, most) == 0.0
 
 
+
+def test_a_zero_area_asks_an_infinite_speed_and_no_warning():
+    """A point with nothing left to lay (its share of a node laid by another stroke)."""
+    power = ExtrusionModel("power", {"c": 9.6e-7, "p": 1.0}, {"c": 0.0, "p": 0.0}, 0.006, 0.045)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for model in (MODEL, power):
+            speeds = model.speed(np.array([0.0, 32e-6]))
+            assert np.isinf(speeds[0]) and speeds[1] == pytest.approx(0.03, rel=0.05)
+
+
 # ---- files and bad input ----------------------------------------------------------------
 
 def test_plan_json_round_trips():
