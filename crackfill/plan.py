@@ -618,7 +618,7 @@ def plan(strokes, model, station, *, speed="adaptive", cracks=None,
     # the last stroke holds until at most air_ooze of the plan's volume is still to come
     air = (cfg.air_ooze * sum(_volume(c[0], c[2] * overfill) for c in cleaned.values())
            if mode == "adaptive" else None)
-    last = None          # out[-1]'s call: (planned holding, arguments, notes before it or None)
+    last = None          # the _Call that planned out[-1]
     failed = []
     joined = _joined_ends({k: c[0] for k, c in cleaned.items()},
                           {k: stroke.component for k, stroke in chosen},
@@ -654,17 +654,18 @@ def plan(strokes, model, station, *, speed="adaptive", cracks=None,
                 if mine and (np.linalg.norm(Pj[hi - 1] - mine[-1][0].poses[-1, :3, 3])
                              < np.linalg.norm(Pj[lo] - mine[-1][0].poses[-1, :3, 3])):
                     way, ends = slice(hi - 1, lo - 1 if lo else None, -1), ends[::-1]
-                args = (k, stroke, Pj[way], N[way], (target / need)[way], source[way],
-                        j * layers + p, s, q_stroke, not out and not mine, notes, ends)
-                held = k == chosen[-1][0] and c == len(runs) - 1
-                before = dataclasses.replace(notes, skipped=list(notes.skipped))
+                call = _Call(
+                    held=k == chosen[-1][0] and c == len(runs) - 1,
+                    args=(k, stroke, Pj[way], N[way], (target / need)[way], source[way],
+                          j * layers + p, s, q_stroke, not out and not mine),
+                    joined=ends, notes=dataclasses.replace(notes, skipped=list(notes.skipped)))
                 ps, q_stroke, travel, q_eff = _plan_stroke(
-                    *args, air=air if held else None)
-                mine.append((ps, q_eff, travel, (held, args, before)))
+                    *call.args, notes=notes, joined=ends, air=air if call.held else None)
+                mine.append((ps, q_eff, travel, call))
         except CrackfillError as exc:
             failed.append((k, stroke, exc))
-            if last is not None:
-                last = last[:2] + (None,)          # calls came after it: keep their notes
+            if last is not None:       # calls came after it: their notes stay
+                last = dataclasses.replace(last, notes=None)
             continue
         q_seed = q_stroke
         for ps, q_eff, travel, call in mine:
@@ -683,7 +684,7 @@ def plan(strokes, model, station, *, speed="adaptive", cracks=None,
                       "points 0.01 mm apart at least", PlanWarning, stacklevel=2)
     if not out:
         raise CrackfillError("nothing to plan: every chosen stroke has a single point")
-    if air is not None and not last[0]:
+    if air is not None and not last.held:
         out[-1], notes = _hold_last(last, air, notes)
     _tell(notes, model, out)
     fill_plan = FillPlan(
@@ -739,7 +740,17 @@ def _volume(P: np.ndarray, area: np.ndarray) -> float:
     return float(np.sum((area[1:] + area[:-1]) / 2 * np.linalg.norm(np.diff(P, axis=0), axis=1)))
 
 
-def _hold_last(last: tuple, air: float, notes: _Notes):
+@dataclass
+class _Call:
+    """How plan() called :func:`_plan_stroke` for one stroke, to plan it again."""
+
+    held: bool               # planned with the hold (the stroke chosen last, its last run)
+    args: tuple              # the positional arguments up to ``first``
+    joined: tuple[bool, bool]
+    notes: _Notes | None     # the notes before the call; None once later calls added to them
+
+
+def _hold_last(last: _Call, air: float, notes: _Notes):
     """The plan's last stroke planned again to hold at its end (``air``: see plan()), when
     the stroke chosen last was left out, so the one before it is last; and the notes with
     its points counted once.
@@ -748,10 +759,9 @@ def _hold_last(last: tuple, air: float, notes: _Notes):
     home, beside the crack, while between strokes the arm reaches the next stroke's start
     in about a second and what oozes meanwhile lands mostly there, in the crack.
     """
-    _, args, before = last
-    if before is None:       # strokes that failed were tried after it: keep the notes as they are
-        return _plan_stroke(*args[:10], _Notes(), *args[11:], air=air)[0], notes
-    return _plan_stroke(*args[:10], before, *args[11:], air=air)[0], before
+    kept = _Notes() if last.notes is None else last.notes
+    ps = _plan_stroke(*last.args, notes=kept, joined=last.joined, air=air)[0]
+    return ps, (notes if last.notes is None else kept)
 
 
 def _tell(notes: _Notes, model, strokes) -> None:
