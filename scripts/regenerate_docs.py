@@ -174,6 +174,12 @@ def truth_block(runs: list[dict]) -> str:
     out = ("| specimen | " + " | ".join(f"{name} ({how}, <= {target:g})"
                                         for name, _, how, target, _ in TRUTH_COLUMNS)
            + " | runs failed |\n|---|" + "---|" * (len(TRUTH_COLUMNS) + 1) + "\n")
+
+    def reasons(rows, key):
+        """The distinct reasons of the rows' ``error`` or ``skipped`` messages."""
+        return ", ".join(sorted({r[key].split(" (")[0].split(";")[0]
+                                 for r in rows if r.get(key)}))
+
     for spec in dict.fromkeys(r["specimen"] for r in mine):
         rows = [r for r in mine if r["specimen"] == spec]
         done = [r for r in rows if r.get("truth")]
@@ -186,14 +192,11 @@ def truth_block(runs: list[dict]) -> str:
             value = sum(values) / len(values) if how == "mean" else max(values)
             text = fmt.format(value)
             cells.append(f"**{text}**" if value > target else text)
-        def reasons(key):
-            return ", ".join(sorted({r[key].split(" (")[0].split(";")[0]
-                                     for r in rows if r.get(key)}))
         failed = sum(1 for r in rows if r.get("error"))
         skipped = sum(1 for r in rows if r.get("skipped"))
-        cell = f"{failed} ({reasons('error')})" if failed else "0"
+        cell = f"{failed} ({reasons(rows, 'error')})" if failed else "0"
         if skipped:
-            cell += f"; {skipped} skipped by the setting ({reasons('skipped')})"
+            cell += f"; {skipped} skipped by the setting ({reasons(rows, 'skipped')})"
         cells.append(cell)
         out += f"| {spec} | " + " | ".join(cells) + " |\n"
     return out
