@@ -169,14 +169,14 @@ class PlanStroke:
     def to_dict(self) -> dict:
         """The stroke's plan.json entry; ``hold_s`` and ``lead_s`` only when above 0 (a plan
         without them keeps the file, and so the digest, it had before they existed)."""
-        hold = {"hold_s": self.hold} if self.hold > 0 else {}
-        hold |= {"lead_s": self.lead} if self.lead > 0 else {}
+        optional = {"hold_s": self.hold} if self.hold > 0 else {}
+        optional |= {"lead_s": self.lead} if self.lead > 0 else {}
         return {
             "component": self.component, "pass_index": self.pass_index,
             "poses": self.poses.tolist(), "speed_m_s": self.speed.tolist(),
             "blend_m": self.blend.tolist(), "target_area_m2": self.target_area.tolist(),
             "bead_area_m2": self.bead_area.tolist(), "flow_off": self.flow_off,
-            "dwell_s": self.dwell, **hold, "approach": self.approach.tolist(),
+            "dwell_s": self.dwell, **optional, "approach": self.approach.tolist(),
             "retract": self.retract.tolist(), "q_approach_rad": self.q_approach.tolist(),
             "source": self.source.tolist(),
         }
