@@ -538,7 +538,8 @@ def _dwell(station, first: bool) -> float:
 
 
 def plan(strokes, model, station, *, speed="adaptive", cracks=None,
-         overfill: float | None = None) -> FillPlan:
+         overfill: float | None = None, side_by_side: bool = True,
+         ooze_of: float | None = None) -> FillPlan:
     """Plan the fill of refined strokes: speeds, blends, flow events, approach and retract.
 
     For each point the target bead area is the measured open area times the overfill factor.
@@ -579,6 +580,12 @@ def plan(strokes, model, station, *, speed="adaptive", cracks=None,
         Plan only the strokes of these crack components.
     overfill : float, optional
         Replaces the station's ``[plan] overfill``.
+    side_by_side : bool
+        False: one pass along the path however wide the crack (a touch-up lays a thin layer
+        on paste that already spans the crack, :mod:`crackfill.touchup`).
+    ooze_of : float, optional
+        The volume (m^3) ``[plan] air_ooze`` is a fraction of (default: this plan's own); a
+        touch-up gives the fill's, whose spill the after-run adds to.
 
     Returns
     -------
@@ -616,8 +623,9 @@ def plan(strokes, model, station, *, speed="adaptive", cracks=None,
     out, q_seed, travel_limit, flows = [], np.array(robot.home, dtype=float), math.inf, []
     cleaned = {k: _clean(stroke, k) for k, stroke in chosen}
     # the last stroke holds until at most air_ooze of the plan's volume is still to come
-    air = (cfg.air_ooze * sum(_volume(c[0], c[2] * overfill) for c in cleaned.values())
-           if mode == "adaptive" else None)
+    own = sum(_volume(c[0], c[2] * overfill) for c in cleaned.values())
+    air = (cfg.air_ooze * (own if ooze_of is None else ooze_of) if mode == "adaptive"
+           else None)
     last = None          # the _Call that planned out[-1]
     failed = []
     joined = _joined_ends({k: c[0] for k, c in cleaned.items()},
@@ -636,7 +644,7 @@ def plan(strokes, model, station, *, speed="adaptive", cracks=None,
         # the first stroke's error
         mine, q_stroke = [], q_seed
         try:
-            offsets = (np.zeros((1, len(P))) if mode == "fixed"
+            offsets = (np.zeros((1, len(P))) if mode == "fixed" or not side_by_side
                        else _side_by_side(stroke, source, target, model, cfg, name))
             side = _sideways(P, N) if len(offsets) > 1 else None
             target = target / len(offsets)

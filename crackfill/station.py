@@ -347,6 +347,16 @@ class PlanConfig:
         "fill it anyway (adaptive plans)",
         default="skip", choices=("skip", "fill"),
     )
+    touch_up_tolerance: float = key(
+        "touch_up_tolerance", doc="touch-up (crackfill touch-up, run --touch-up): a point whose "
+        "re-scan still shows more than this fraction of its pre-fill area open is touched up",
+        default=0.05, gt=0.0, lt=1.0,
+    )
+    touch_up_floor: float = key(
+        "touch_up_floor_mm2", doc="touch-up: an open area below this is left as it is, whatever "
+        "the tolerance (mm^2: the least a bead of this nozzle lays on the surface's texture)",
+        default=1.0e-6, ge=0.0,
+    )
 
 
 @dataclass(frozen=True, kw_only=True, eq=False)

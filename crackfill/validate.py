@@ -53,6 +53,9 @@ class FillErrors:
         ``(post_above - post_below) / pre_area``: positive overfilled, negative underfilled.
     reasons : tuple of str
         Why a re-scan failed ("" where it measured, "flat profile" is a measurement of 0).
+    centre : (N,) m
+        Where along the line the feature measured lies (its centre; 0 on a flat profile,
+        whose residual is taken over the crack's width; NaN where the re-scan failed).
     """
 
     points: np.ndarray
@@ -62,6 +65,7 @@ class FillErrors:
     eps: np.ndarray
     eps_signed: np.ndarray
     reasons: tuple[str, ...]
+    centre: np.ndarray | None = None
 
     @property
     def measured(self) -> np.ndarray:
@@ -89,7 +93,7 @@ def fill_errors(strokes, post_profiles) -> FillErrors:
     the crack at the same place (the scan pose of that point). Points whose pre-fill area came
     from neighbours are measured too: the fill covers them as well.
     """
-    points, pre, below, above, reasons = [], [], [], [], []
+    points, pre, below, above, reasons, centre = [], [], [], [], [], []
     for stroke, profiles in zip(strokes, post_profiles, strict=True):
         if len(profiles) != len(stroke.points):
             raise ValueError(f"{len(profiles)} post-fill profiles for {len(stroke.points)} points")
@@ -98,9 +102,12 @@ def fill_errors(strokes, post_profiles) -> FillErrors:
                           else FLAT_HALF_WIDTH * 2)
         for P, area, width, profile in zip(stroke.points, stroke.area, widths, profiles):
             m = analyze(profile.x, profile.z, expect_x=0.0)
-            if not m.ok and not m.reason.startswith("flat profile"):
+            elsewhere = m.ok and (m.left_x > width / 2 or m.right_x < -width / 2)
+            if elsewhere or (not m.ok and not m.reason.startswith("flat profile")):
                 # another groove or a shadow farther along the line can spoil the whole line
-                # (the arms of an S, a branch): look again at the crack and its bead only
+                # (the arms of an S, a branch), or be the only feature on it once the crack is
+                # level (a branch's line reaching the main crack): look again at the crack and
+                # its bead only
                 near = np.abs(profile.x) <= width / 2 + RESCAN_MARGIN
                 retry = analyze(np.where(near, profile.x, np.nan),
                                 np.where(near, profile.z, np.nan), expect_x=0.0,
@@ -108,22 +115,24 @@ def fill_errors(strokes, post_profiles) -> FillErrors:
                 if retry.ok or retry.reason.startswith("flat profile"):
                     m = retry
             if m.ok:
-                b, a, why = m.area_below, m.area_above, ""
+                b, a, why, c = m.area_below, m.area_above, "", m.centre_x
             elif m.reason.startswith("flat profile"):
                 # no feature above the analysis threshold (0.05 mm): what is left over the
                 # crack's width is still counted, not rounded to 0
                 b, a = _residual_areas(profile.x, profile.z, width / 2)
-                why = "flat profile"
+                why, c = "flat profile", 0.0
             else:
-                b, a, why = np.nan, np.nan, m.reason
+                b, a, why, c = np.nan, np.nan, m.reason, np.nan
             points.append(P)
             pre.append(area)
             below.append(b)
             above.append(a)
             reasons.append(why)
+            centre.append(c)
     pre, below, above = (np.asarray(v, dtype=float) for v in (pre, below, above))
     return FillErrors(np.asarray(points, dtype=float).reshape(-1, 3), pre, below, above,
-                      (below + above) / pre, (above - below) / pre, tuple(reasons))
+                      (below + above) / pre, (above - below) / pre, tuple(reasons),
+                      np.asarray(centre, dtype=float))
 
 
 #: Margin (m) beside the crack's edges that a second look at a failed re-scan keeps: room

@@ -41,8 +41,8 @@ from crackfill.station import Station
 from crackfill.urscript.compiler import make_program
 from crackfill.urscript.interpret import interpret
 
-__all__ = ["Method", "METHODS", "RunResult", "Prepared", "run_workflow", "prepare_run",
-           "finish_run"]
+__all__ = ["Method", "METHODS", "RunResult", "Round", "Prepared", "run_workflow",
+           "prepare_run", "finish_run", "touch_up_rounds"]
 
 
 @dataclass(frozen=True)
@@ -142,10 +142,63 @@ class RunResult:
     localization: dict = field(default_factory=dict)
     timing: dict = field(default_factory=dict)
     sim: object = None
+    rounds: list = field(default_factory=list)   # Round: the fill, then each touch-up
 
     @property
     def check_errors(self) -> int:
         return sum(1 for d in self.diagnostics if d.severity == "error")
+
+
+@dataclass(eq=False)
+class Round:
+    """One program run on the specimen and the re-scan after it: the fill (round 0) or a
+    touch-up (:mod:`crackfill.touchup`).
+
+    ``fill``, ``truth`` and ``coverage`` measure the specimen after this round; a touch-up
+    round that found nothing to lay has ``plan`` None and says why in ``note``.
+    """
+
+    index: int
+    plan: object = None
+    script: str = ""
+    diagnostics: list = field(default_factory=list)
+    trajectory: object = None
+    motion: object = None
+    deposit: object = None
+    post_profiles: list = field(default_factory=list)
+    fill: object = None
+    truth: object = None
+    coverage: float = float("nan")
+    selection: object = None          # crackfill.touchup.Selection (touch-ups)
+    note: str = ""
+
+    @property
+    def ran(self) -> bool:
+        return self.plan is not None
+
+    def summary(self) -> dict:
+        """Its entry of report.json's ``fill.rounds``."""
+        out = {"round": self.index, "kind": "fill" if self.index == 0 else "touch-up",
+               "ran": self.ran}
+        if self.selection is not None:
+            out |= {"points_open": self.selection.n_open,
+                    "points_touched": self.selection.n_touched,
+                    "skipped": {k: len(v) for k, v in self.selection.skipped.items()}}
+        if self.note:
+            out["note"] = self.note
+        if not self.ran:
+            return out
+        fill, truth = self.fill.summary(), self.truth.summary()
+        return out | {
+            "strokes": len(self.plan.strokes), "cycle_s": float(self.motion.duration),
+            "planned_mm3": self.plan.volume * 1e9,
+            "extruded_mm3": self.deposit.deposited_volume * 1e9,
+            "eps_mean": fill["eps_mean"], "eps_signed_mean": fill["eps_signed_mean"],
+            "coverage": self.coverage,
+            "eps_mean_dense": truth["eps_mean_dense"],
+            "eps_signed_mean_dense": float(np.mean(self.truth.eps_signed)),
+            "open_volume_fraction": truth["open_volume_fraction"],
+            "spill_mm3": truth["spill_mm3"]}
 
 
 class _Stages:
@@ -179,7 +232,7 @@ class _Stages:
 
 
 def run_workflow(station: Station, *, seed: int = 0, speed: str | float = "adaptive",
-                 method: str = "crackfill", model=None, sim=None,
+                 method: str = "crackfill", model=None, sim=None, touch_up: int = 0,
                  progress: Callable[[str], None] | None = print) -> RunResult:
     """Run the whole job on the simulated station; see the module docstring.
 
@@ -196,12 +249,14 @@ def run_workflow(station: Station, *, seed: int = 0, speed: str | float = "adapt
         Use this extrusion model instead of calibrating on the simulated station first.
     sim : SimStation, optional
         The simulator to run on (default: a new one for ``station`` seeded with ``seed``).
+    touch_up : int
+        Touch-up rounds after the fill, at most (:func:`touch_up_rounds`; 0: none).
     progress : callable or None
         Called with one line per finished stage.
     """
     prepared = prepare_run(station, seed=seed, method=method, model=model, sim=sim,
                            progress=progress)
-    return finish_run(prepared, speed=speed, progress=progress)
+    return finish_run(prepared, speed=speed, touch_up=touch_up, progress=progress)
 
 
 @dataclass(eq=False)
@@ -280,11 +335,12 @@ def prepare_run(station: Station, *, seed: int = 0, method: str = "crackfill", m
     return Prepared(result, timed, pipeline_s)
 
 
-def finish_run(prepared: Prepared, *, speed: str | float = "adaptive",
+def finish_run(prepared: Prepared, *, speed: str | float = "adaptive", touch_up: int = 0,
                progress: Callable[[str], None] | None = print) -> RunResult:
     """The stages of :func:`run_workflow` from the plan on, at ``speed``, after
-    :func:`prepare_run`; they change ``prepared`` (its simulator fills the specimen): finish
-    a :meth:`Prepared.copy` to finish it at another speed too."""
+    :func:`prepare_run`, then up to ``touch_up`` touch-up rounds; they change ``prepared``
+    (its simulator fills the specimen): finish a :meth:`Prepared.copy` to finish it at
+    another speed too."""
     result, timed = prepared.result, prepared.sim
     sim, station, how = result.sim, result.station, METHODS[result.method]
     result.speed = speed
@@ -346,7 +402,71 @@ def finish_run(prepared: Prepared, *, speed: str | float = "adaptive",
                          f"coverage {result.coverage:.1%}; "
                          f"truth: {s[1]['open_volume_fraction']:.1%} of the groove open, "
                          f"dense eps mean {s[1]['eps_mean_dense']:.3f}")
+    result.rounds = [Round(0, result.plan, result.script, result.diagnostics, result.trajectory,
+                           result.motion, result.deposit, result.post_profiles, result.fill,
+                           result.truth, result.coverage)]
+    touch_up_rounds(result, touch_up, stages, scan_poses_post)
     return result
+
+
+def touch_up_rounds(result: RunResult, n: int, stages: "_Stages", poses: list) -> None:
+    """Up to ``n`` touch-up rounds after the fill: from the last re-scan, the strokes of
+    :func:`crackfill.touchup.select`, planned (:func:`crackfill.plan.plan`, one pass along
+    each), compiled, checked, interpreted and run on the simulator, then the points
+    re-scanned at ``poses`` (the fill's re-scan poses) and scored again. Stops early when
+    nothing is left to lay (every point within tolerance, or skipped and said why).
+    ``result``'s fill, truth, coverage, post profiles and timing end as the last round
+    left the specimen; each round is in ``result.rounds``."""
+    from crackfill import touchup
+
+    station, timed, model = result.station, stages.sim, result.model
+    for index in range(1, n + 1):
+        last = result.rounds[-1]
+        name = f"touch-up {index}"
+        with stages.named(name):
+            selection = touchup.select(result.refined, last.fill, model, station)
+        if not selection.strokes:
+            result.rounds.append(Round(index, selection=selection,
+                                       note=f"nothing to lay: {selection.describe()}"))
+            stages.done(name, 0.0, result.rounds[-1].note)
+            break
+
+        with stages.named(name):
+            plan, selection = touchup.plan_touch_up(selection, result.refined, model, station)
+        if plan is None:
+            result.rounds.append(Round(index, selection=selection,
+                                       note=f"nothing to lay: {selection.describe()}"))
+            stages.done(name, 0.0, result.rounds[-1].note)
+            break
+
+        def run_round():
+            filename = f"touch_up_{index}.script"
+            program = make_program(plan, station, filename=filename)
+            trajectory, motion = interpret(program.text, station=station, filename=filename)
+            deposit = timed.execute(trajectory)
+            post = [[timed.profile(T) for T in stroke] for stroke in poses]
+            fill = validate.fill_errors(result.refined, post)
+            return Round(index, plan, program.text, list(program.diagnostics), trajectory,
+                         motion, deposit, post, fill, result.sim.truth_fill(),
+                         coverage(fill, result.refined, result.end_rescans),
+                         selection=selection)
+
+        def note(r):
+            before, after = last.truth.summary(), r.truth.summary()
+            return (f"{selection.describe()}; {r.deposit.deposited_volume * 1e9:.0f} mm^3, "
+                    f"cycle {r.motion.duration:.2f} s; eps {last.fill.summary()['eps_mean']:.3f}"
+                    f" -> {r.fill.summary()['eps_mean']:.3f}; truth: open "
+                    f"{before['open_volume_fraction']:.1%} -> {after['open_volume_fraction']:.1%}"
+                    f", dense eps {before['eps_mean_dense']:.3f} -> "
+                    f"{after['eps_mean_dense']:.3f}")
+
+        result.rounds.append(stages.run(name, run_round, note))
+    done = [r for r in result.rounds if r.ran]
+    result.fill, result.truth = done[-1].fill, done[-1].truth
+    result.coverage, result.post_profiles = done[-1].coverage, done[-1].post_profiles
+    touch_up_s = float(sum(r.motion.duration for r in done[1:]))
+    result.timing["cycle_s"] = float(result.motion.duration) + touch_up_s
+    result.timing["touch_up_s"] = touch_up_s
 
 
 def _open_past_ends(result: RunResult) -> float:

@@ -24,14 +24,16 @@ __all__ = ["plate_station", "calibrate_on_sim", "calibrated_model", "check_simul
 def plate_station(station):
     """The station with its specimen replaced by the calibration plate at the surface pose
     (``[calibration] plate``, default the shipped ``calibration_plate``): what the simulator
-    prints the strips on."""
+    prints the strips on. A clog set for the fill (``[sim] starve_*``) is not the plate's."""
     plate = station.calibration.plate
     if plate is None:
         plate = resources.find_shipped("calibration_plate", resources.specimens_dir(),
                                        "specimen")
     specimen = dataclasses.replace(station.specimen, file=Path(plate).resolve(), inline=None,
                                    T_base_specimen=surface_pose(station))
-    return dataclasses.replace(station, specimen=specimen)
+    sim = (None if station.sim is None
+           else {k: v for k, v in station.sim.items() if not k.startswith("starve_")})
+    return dataclasses.replace(station, specimen=specimen, sim=sim)
 
 
 def calibrate_on_sim(station, *, seed: int = 0, speeds: Sequence[float] | None = None,

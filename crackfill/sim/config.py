@@ -50,6 +50,16 @@ class SimConfig:
         "flow_mm3_s, minus 1 (what calibration has to find)", default=0.0, gt=-0.9, lt=10.0,
     )
 
+    starve_stroke: int = key(
+        "starve_stroke", doc="the stroke (0 first; -1 none) of the first program the simulator "
+        "runs during which the extruder gives only starve_flow of its flow: a partial clog, "
+        "to test the touch-up", default=-1, ge=-1,
+    )
+    starve_flow: float = key(
+        "starve_flow", doc="the fraction of the flow the starved stroke gets", default=1.0,
+        ge=0.0, le=1.0,
+    )
+
     def __post_init__(self):
         for name in ("T_camera_believed_true", "T_laser_believed_true"):
             if getattr(self, name) is None:

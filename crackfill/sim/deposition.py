@@ -134,8 +134,12 @@ def _segment(Q0, F0, target, tau, lag):
     return Q, F
 
 
-def _flow(trajectory: Trajectory, q_run: float, dead: float, lag: float, dt: float):
-    """Grid times (K,), flow at them (K,) and volume of each step (K-1,), exact."""
+def _flow(trajectory: Trajectory, q_run: float, dead: float, lag: float, dt: float,
+          starve: tuple[int, float] | None = None):
+    """Grid times (K,), flow at them (K,) and volume of each step (K-1,), exact.
+
+    ``starve = (k, f)``: from the ``k``-th switch on (0 the first) to the next switch off the
+    extruder drives only ``f`` of ``q_run``."""
     t0, t_end = float(trajectory.t[0]), float(trajectory.t[-1])
     stop = t_end + dead
     t_last = stop + _TAIL_LAGS * lag
@@ -146,10 +150,16 @@ def _flow(trajectory: Trajectory, q_run: float, dead: float, lag: float, dt: flo
     keep = sw_t < stop
     sw_t = np.append(sw_t[keep], stop)
     sw_on = np.append(trajectory.extruder_on[keep], False)
+    drive = sw_on.astype(float)
+    if starve is not None:
+        rising = sw_on & ~np.concatenate([[False], sw_on[:-1]])
+        period = np.cumsum(rising) - 1              # which on period each switch belongs to
+        drive[sw_on & (period == starve[0])] = starve[1]
     before = sw_t <= t0
     on0 = bool(sw_on[before][-1]) if before.any() else False
     starts = np.concatenate([[t0], sw_t[~before]])
-    target = q_run * np.concatenate([[on0], sw_on[~before]]).astype(float)
+    d0 = drive[before][-1] if before.any() else 0.0
+    target = q_run * np.concatenate([[d0 if on0 else 0.0], drive[~before]])
     Q_e = np.zeros(len(starts))                        # the extruder starts at rest
     F_e = np.zeros(len(starts))
     for k in range(1, len(starts)):
@@ -411,7 +421,8 @@ def _is_real(value) -> bool:
 def deposit(specimen: Specimen, heightfield: Heightfield, trajectory: Trajectory, *,
             T_base_specimen, extruder, nozzle_diameter: float, rng: np.random.Generator,
             dt: float = 0.002, yield_length: float = YIELD_LENGTH,
-            ripple: float = 0.0, ripple_time: float = 2.0) -> Deposit:
+            ripple: float = 0.0, ripple_time: float = 2.0,
+            starve: tuple[int, float] | None = None) -> Deposit:
     """Run ``trajectory`` with the extruder over ``specimen`` and lay the material down.
 
     Parameters
@@ -440,6 +451,9 @@ def deposit(specimen: Specimen, heightfield: Heightfield, trajectory: Trajectory
         wander within the run (pump pulsation, air in the paste): the flow is multiplied by
         ``max(0, 1 + ripple * x(t))`` with ``x`` a unit Ornstein-Uhlenbeck process drawn from
         ``rng`` after ``Q_run``.
+    starve : (int, float), optional
+        ``(k, f)``: during the ``k``-th stroke (its ``k``-th switch on, 0 the first, to the
+        next switch off) the extruder drives only ``f`` of its flow: a partial clog.
 
     Returns
     -------
@@ -478,7 +492,8 @@ def deposit(specimen: Specimen, heightfield: Heightfield, trajectory: Trajectory
     flow = float(extruder.flow)
     q_run = max(flow * (1.0 + float(extruder.flow_cv) * float(rng.standard_normal())),
                 _Q_FLOOR * flow)
-    t, q, dV = _flow(trajectory, q_run, float(extruder.dead_time), float(extruder.lag), dt)
+    t, q, dV = _flow(trajectory, q_run, float(extruder.dead_time), float(extruder.lag), dt,
+                     starve)
     if not (_is_real(ripple) and 0.0 <= ripple < 1.0 and _is_real(ripple_time)
             and ripple_time > 0):
         raise CrackfillError(f"deposit: ripple = {ripple!r}, ripple_time = {ripple_time!r}: give "

@@ -137,12 +137,19 @@ class SimStation:
             self.specimen, self.surface, moved, T_base_specimen=self.T_base_specimen,
             extruder=self.extruder_true, nozzle_diameter=self.station.tool.nozzle_diameter,
             ripple=self.config.flow_ripple, ripple_time=self.config.flow_ripple_time,
-            rng=self.run_rng,
+            rng=self.run_rng, starve=self._starve(),
         )
         self.surface = result.heightfield
         self.deposits.append(result)
         self.executed.append(moved)
         return result
+
+    def _starve(self):
+        """``[sim] starve_stroke`` and ``starve_flow`` for the first program run on this
+        specimen (the fill), None for the others (a touch-up) and where none is set."""
+        if self.config.starve_stroke < 0 or self.deposits:
+            return None
+        return self.config.starve_stroke, self.config.starve_flow
 
     def reset(self) -> None:
         """Back to the pristine specimen (a new print of the same block)."""

@@ -1,0 +1,216 @@
+"""The touch-up: what the re-scan after a fill still finds open, laid again.
+
+After a fill the laser re-scans every refined point (:func:`crackfill.validate.fill_errors`):
+``post_below`` is the section still open below the surface line there, ``post_above`` the
+bead above it. :func:`select` turns that into the strokes of a touch-up:
+
+* A point is **open** where ``post_below`` is more than ``[plan] touch_up_tolerance`` of its
+  pre-fill area and more than ``[plan] touch_up_floor_mm2``; every other measured point is
+  within tolerance (level, or overfilled) and gets no paste.
+* An open point is **skipped, and said so**, where a bead would make it worse:
+
+  - ``smaller than the nozzle lays``: the part of the open section the point owns (times its
+    ``share``, as the fill laid it) is less than half the smallest bead the model lays (at
+    ``v_max``): laid there, more paste would stand above the surface than fills below it;
+  - ``next to an overfilled point``: a neighbour along the stroke has a bead more than the
+    tolerance above the surface: the stroke reaches half way to it and the nozzle's disc
+    beyond, and would heap paste on it;
+  - ``open beside the point``: the open section the line found is centred beyond the
+    crack's own half width (another groove the line crosses, the main crack seen from a
+    branch near their node): it is that stretch's to lay;
+  - a point whose re-scan failed is neither open nor within tolerance: ``not measured``.
+
+* The open points left, in runs along each stroke, become touch-up strokes: a run covers
+  its points and reaches half way to the neighbour on either side (the part of the crack
+  each point's profile stands for), so a run of one point is a stroke too. Each point's area
+  to lay is what it owns of the open section.
+
+A touch-up stroke is kept only where its plan, alone, lays at most :data:`WORTH` times the
+open volume it covers (``too_short``: its start and stop alone would overfill more than it
+fills: a stroke of a point or two at the fastest speed). The plan is
+:func:`crackfill.plan.plan` on the strokes kept, adaptive, one pass along each (no passes
+side by side: the paste of the fill already spans the crack), its last stroke holding until
+what oozes on the way home is ``[plan] air_ooze`` of the fill's volume (not of the touch-up's
+own, a small one); the same compiler, checker, interpreter and upload run it
+(:func:`plan_touch_up`).
+
+What the model assumes there: the extrusion model maps speed to the area of a bead laid on
+the calibration plate; a touch-up bead lands on the fill's paste, in a groove it partly
+fills. The area per speed is the flow over the speed either way (the flow is the
+extruder's); what differs is the bead's shape, which a section filled from below does not
+see: the model's area is used as it is. What the paste does there is measured by the next
+re-scan, which is why the touch-up repeats (``crackfill run --touch-up N``).
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from crackfill.errors import CrackfillError
+from crackfill.plan import plan
+from crackfill.refine import RefinedStroke
+from crackfill.validate import FillErrors
+
+__all__ = ["Selection", "select", "plan_touch_up", "REASONS", "WORTH"]
+
+#: Why an open point gets no paste (the keys of :attr:`Selection.skipped`).
+REASONS = {
+    "small": "smaller than the nozzle lays (less than half the bead at the fastest calibrated "
+             "speed: it would overfill more than it fills)",
+    "beside_overfill": "next to an overfilled point (the bead would heap paste on it)",
+    "beside": "open beside the point, not at it (another stretch's groove on its line)",
+    "not_measured": "not measured (the re-scan failed there)",
+    "too_short": "in a stretch too short to lay (its plan would lay more than twice what is "
+                 "open there)",
+}
+
+#: A touch-up stroke whose plan lays more than this times its open volume is left out.
+WORTH = 2.0
+
+
+@dataclass(frozen=True, eq=False)
+class Selection:
+    """What a touch-up lays, from one re-scan.
+
+    Attributes
+    ----------
+    strokes : list of RefinedStroke
+        The touch-up strokes: ``area`` the open area each point is to get (its share of the
+        open section), ``share`` None.
+    spans : list of (int, int, int)
+        ``(refined stroke, first point, last point + 1)`` each touch-up stroke covers.
+    n_points, n_open : int
+        Points re-scanned, and those found open (touched or skipped).
+    skipped : dict
+        ``{reason: [(refined stroke, point), ...]}`` of the open points left as they are
+        (:data:`REASONS`).
+    """
+
+    strokes: list = field(default_factory=list)
+    spans: list = field(default_factory=list)
+    n_points: int = 0
+    n_open: int = 0
+    skipped: dict = field(default_factory=dict)
+
+    @property
+    def n_touched(self) -> int:
+        return sum(hi - lo for _, lo, hi in self.spans)
+
+    def describe(self) -> str:
+        """One line: what is laid and what is skipped, and why."""
+        text = (f"{self.n_open} of {self.n_points} points open; {self.n_touched} touched up in "
+                f"{len(self.strokes)} stroke(s)")
+        for reason, points in self.skipped.items():
+            if points:
+                text += f"; {len(points)} skipped: {REASONS[reason]}"
+        return text
+
+
+def select(refined: list[RefinedStroke], fill: FillErrors, model, station) -> Selection:
+    """The touch-up strokes from the re-scan ``fill`` of the points of ``refined`` (in order,
+    as :func:`crackfill.validate.fill_errors` made it): see the module doc."""
+    cfg = station.plan
+    smallest = float(model.area(model.v_max))
+    strokes, spans, skipped, n_open = [], [], {key: [] for key in REASONS}, 0
+    offset = 0
+    for k, stroke in enumerate(refined):
+        n = len(stroke.points)
+        pre = fill.pre_area[offset:offset + n]
+        below = fill.post_below[offset:offset + n]
+        above = fill.post_above[offset:offset + n]
+        offset += n
+        centre = (np.zeros(n) if fill.centre is None
+                  else np.abs(fill.centre[offset - n:offset]))
+        width = np.asarray(stroke.width, dtype=float)
+        half = np.where(np.isfinite(width), width,
+                        np.nanmedian(width) if np.isfinite(width).any() else np.inf) / 2
+        share = np.ones(n) if stroke.share is None else np.asarray(stroke.share, float)
+        measured = np.isfinite(below) & np.isfinite(above)
+        limit = np.maximum(cfg.touch_up_tolerance * pre, cfg.touch_up_floor)
+        is_open = measured & (below > limit)
+        over = measured & (above > cfg.touch_up_tolerance * pre)
+        for i in np.flatnonzero(~measured):
+            skipped["not_measured"].append((k, int(i)))
+        lay = is_open.copy()
+        for i in np.flatnonzero(is_open):
+            if centre[i] > half[i]:
+                skipped["beside"].append((k, int(i)))
+                lay[i] = False
+            elif below[i] * share[i] < smallest / 2:
+                skipped["small"].append((k, int(i)))
+                lay[i] = False
+            elif over[max(i - 1, 0):i + 2].any():
+                skipped["beside_overfill"].append((k, int(i)))
+                lay[i] = False
+        n_open += int(is_open.sum())
+        for lo, hi in _runs(lay):
+            strokes.append(_stretch(stroke, lo, hi, below * share))
+            spans.append((k, lo, hi))
+    return Selection(strokes, spans, len(fill.eps), n_open, skipped)
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """``[lo, hi)`` of each run of True."""
+    edges = np.diff(np.concatenate([[0], np.asarray(mask, int), [0]]))
+    return list(zip(np.flatnonzero(edges == 1).tolist(), np.flatnonzero(edges == -1).tolist()))
+
+
+def _stretch(stroke: RefinedStroke, lo: int, hi: int, area: np.ndarray) -> RefinedStroke:
+    """Points ``lo..hi-1`` of ``stroke`` with ``area``, reaching half way to the neighbour
+    on either side (where there is one) with the end point's area."""
+    n = len(stroke.points)
+    index = np.arange(lo, hi, dtype=float)
+    if lo > 0:
+        index = np.concatenate([[lo - 0.5], index])
+    if hi < n:
+        index = np.concatenate([index, [hi - 0.5]])
+
+    def at(values):
+        values = np.asarray(values, dtype=float)
+        j = np.floor(index).astype(int)
+        j1 = np.minimum(j + 1, n - 1)
+        f = (index - j)[:, None] if values.ndim == 2 else index - j
+        return values[j] * (1 - f) + values[j1] * f
+
+    normals = at(stroke.normals)
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    nearest = np.clip(np.round(index).astype(int), lo, hi - 1)    # the half ends: their point
+    return RefinedStroke(
+        points=at(stroke.points), rgbd_points=np.full((len(index), 3), np.nan),
+        normals=normals, area=np.asarray(area, dtype=float)[nearest],
+        width=np.asarray(stroke.width, dtype=float)[nearest],
+        depth=np.asarray(stroke.depth, dtype=float)[nearest],
+        measured=np.ones(len(index), dtype=bool), reasons=("",) * len(index),
+        component=stroke.component)
+
+
+def _volume(stroke: RefinedStroke) -> float:
+    P, A = stroke.points, stroke.own_area
+    return float(np.sum((A[1:] + A[:-1]) / 2 * np.linalg.norm(np.diff(P, axis=0), axis=1)))
+
+
+def plan_touch_up(selection: Selection, refined: list[RefinedStroke], model, station):
+    """``(plan or None, selection)``: the touch-up plan of :func:`select`'s strokes worth
+    laying (module doc), and the selection with the others moved to ``too_short``. None when
+    no stroke is left."""
+    fill_volume = sum(_volume(stroke) for stroke in refined)
+    keep, spans, skipped = [], [], {k: list(v) for k, v in selection.skipped.items()}
+    for stroke, span in zip(selection.strokes, selection.spans):
+        try:
+            with warnings.catch_warnings():        # a trial: the plan laid warns once, below
+                warnings.simplefilter("ignore")
+                alone = plan([stroke], model, station, side_by_side=False, ooze_of=fill_volume)
+        except CrackfillError:
+            alone = None
+        if alone is not None and alone.volume <= WORTH * _volume(stroke):
+            keep.append(stroke)
+            spans.append(span)
+        else:
+            skipped["too_short"] += [(span[0], i) for i in range(span[1], span[2])]
+    kept = Selection(keep, spans, selection.n_points, selection.n_open, skipped)
+    if not keep:
+        return None, kept
+    return plan(keep, model, station, side_by_side=False, ooze_of=fill_volume), kept
