@@ -40,20 +40,23 @@ __all__ = ["compare", "check_methods", "specimen_files", "default_jobs", "PAPER_
 #: The paper's fixed speeds (Table 2), mm/s.
 PAPER_FIXED_SPEEDS = (6, 8, 10, 15, 20)
 CRACKFILL = "crackfill adaptive"
+TOUCH_UP = "crackfill touch-up"
 PAPER = "paper adaptive"
 
 
 #: The groups of methods ``compare(methods=...)`` (``crackfill bench --methods``) can run.
-METHOD_GROUPS = ("crackfill", "paper", "paper-fixed")
+METHOD_GROUPS = ("crackfill", "touch-up", "paper", "paper-fixed")
 
 
-def _methods(groups=METHOD_GROUPS) -> list[tuple[str, str, object]]:
-    """``(label, method, speed)`` of each run: crackfill's adaptive method, the paper's
-    adaptive mode, the paper's fixed speeds (Table 2), as ``groups`` chooses."""
-    methods = [(CRACKFILL, "crackfill", "adaptive")] if "crackfill" in groups else []
-    methods += [(PAPER, "paper", "adaptive")] if "paper" in groups else []
+def _methods(groups=METHOD_GROUPS) -> list[tuple[str, str, object, int]]:
+    """``(label, method, speed, touch-up rounds)`` of each run: crackfill's adaptive method,
+    the same with one touch-up round, the paper's adaptive mode, the paper's fixed speeds
+    (Table 2), as ``groups`` chooses."""
+    methods = [(CRACKFILL, "crackfill", "adaptive", 0)] if "crackfill" in groups else []
+    methods += [(TOUCH_UP, "crackfill", "adaptive", 1)] if "touch-up" in groups else []
+    methods += [(PAPER, "paper", "adaptive", 0)] if "paper" in groups else []
     if "paper-fixed" in groups:
-        methods += [(f"paper {v} mm/s", "paper", v * 1e-3) for v in PAPER_FIXED_SPEEDS]
+        methods += [(f"paper {v} mm/s", "paper", v * 1e-3, 0) for v in PAPER_FIXED_SPEEDS]
     return methods
 
 
@@ -190,14 +193,15 @@ def _finish(prepared: tuple, specimen: str, seed: int, method: tuple) -> dict:
     """
     from crackfill.workflow import finish_run
 
-    label, _, speed = method
+    label, _, speed, touch_up = method
     head = {"specimen": Path(str(specimen)).stem, "seed": seed, "method": label}
     before_plan, messages = prepared
     if isinstance(before_plan, CrackfillError):
         return _failed_row(head, before_plan)
     try:
         with _kept_warnings() as caught:
-            result = finish_run(before_plan.copy(), speed=speed, progress=None)
+            result = finish_run(before_plan.copy(), speed=speed, touch_up=touch_up,
+                                progress=None)
     except CrackfillError as exc:
         return _failed_row(head, exc)
     return _row(head, messages + caught, result)
@@ -216,6 +220,8 @@ def _row(head: dict, messages: list[str], result) -> dict:
                    "open_past_ends_mm": sum(e.length for e in result.end_rescans) * 1e3,
                    "cycle_s": result.timing["cycle_s"],
                    "ideal_cycle_s": result.timing["ideal_cycle_s"],
+                   "touch_up_s": result.timing["touch_up_s"],
+                   "rounds": [r.summary() for r in result.rounds],
                    "laser_vs_truth_rms_mm": loc["laser_vs_truth_rms_mm"],
                    "rgbd_vs_laser_mean_abs_mm": loc["rgbd_vs_laser_mean_abs_mm"],
                    "truth": result.truth.summary()}
@@ -397,6 +403,15 @@ def _summary(runs: list[dict]) -> dict:
         per_specimen[specimen] = {"eps_ratio": e_ratio, "cycle_ratio": c_ratio,
                                   "open_volume_fraction": open_fraction,
                                   "eps_mean_dense": dense, "coverage": coverage}
+        touched = [r for r in runs if r["specimen"] == specimen and r["method"] == TOUCH_UP
+                   and r.get("truth")]
+        if touched:
+            per_specimen[specimen]["touch_up"] = {
+                "open_volume_fraction_worst": max(r["truth"]["open_volume_fraction"]
+                                                  for r in touched),
+                "eps_mean_dense_worst": max(r["truth"]["eps_mean_dense"] for r in touched),
+                "cycle_over_ideal_worst": max(r["cycle_s"] / r["ideal_cycle_s"]
+                                              for r in touched)}
         coverage_worst.append(-coverage)     # the lowest coverage is the worst
         open_worst.append(open_fraction)
         dense_worst.append(dense)

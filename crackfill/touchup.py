@@ -54,7 +54,8 @@ from crackfill.plan import plan
 from crackfill.refine import RefinedStroke
 from crackfill.validate import FillErrors
 
-__all__ = ["Selection", "select", "plan_touch_up", "REASONS", "WORTH"]
+__all__ = ["Selection", "select", "plan_touch_up", "rescan_poses", "from_recorded", "REASONS",
+           "WORTH"]
 
 #: Why an open point gets no paste (the keys of :attr:`Selection.skipped`).
 REASONS = {
@@ -101,6 +102,8 @@ class Selection:
 
     def describe(self) -> str:
         """One line: what is laid and what is skipped, and why."""
+        if not self.n_open:
+            return f"all {self.n_points} points within tolerance"
         text = (f"{self.n_open} of {self.n_points} points open; {self.n_touched} touched up in "
                 f"{len(self.strokes)} stroke(s)")
         for reason, points in self.skipped.items():
@@ -214,3 +217,26 @@ def plan_touch_up(selection: Selection, refined: list[RefinedStroke], model, sta
     if not keep:
         return None, kept
     return plan(keep, model, station, side_by_side=False, ooze_of=fill_volume), kept
+
+
+def rescan_poses(refined: list[RefinedStroke], station) -> tuple[list, list]:
+    """``(poses, joints)`` per stroke: where the re-scan after the fill takes a profile at each
+    refined point (as ``crackfill run`` re-scans), for recording them on the real cell."""
+    from crackfill.pipeline import route_from_refined
+    from crackfill.refine import route_scan_poses, scan_poses
+
+    pairs = route_scan_poses(route_from_refined(refined), station, scan=scan_poses)
+    return [p for p, _ in pairs], [q for _, q in pairs]
+
+
+def from_recorded(refined: list[RefinedStroke], folder, model, station):
+    """``(plan or None, selection, fill errors)`` of a touch-up from profiles recorded after
+    the fill in ``folder`` (the layout :func:`crackfill.recorded.read_scan_profiles` reads,
+    at :func:`rescan_poses`): what ``crackfill touch-up`` and the RoboDK add-in run."""
+    from crackfill.recorded import read_scan_profiles
+    from crackfill.validate import fill_errors
+
+    fill = fill_errors(refined, read_scan_profiles(folder, rescan_poses(refined, station)[0]))
+    result, selection = plan_touch_up(select(refined, fill, model, station), refined, model,
+                                      station)
+    return result, selection, fill

@@ -62,9 +62,11 @@ def _target_names(first: int, strokes) -> list[str]:
     return names + ["home end"]
 
 
-def _program(session, fill_plan, from_stroke: int = 1, first_dwell_extra: float = 0.0):
-    """The RoboDK preview program of strokes ``from_stroke``..N of ``fill_plan``, from
-    :func:`crackfill.fillplan.plan_items` (see the module doc); returns its number of targets."""
+def _program(session, fill_plan, from_stroke: int = 1, first_dwell_extra: float = 0.0,
+             name: str | None = None):
+    """The RoboDK preview program ``name`` (default: the setting ``program``) of strokes
+    ``from_stroke``..N of ``fill_plan``, from :func:`crackfill.fillplan.plan_items` (see the
+    module doc); returns its number of targets."""
     import dataclasses
 
     import numpy as np
@@ -77,10 +79,12 @@ def _program(session, fill_plan, from_stroke: int = 1, first_dwell_extra: float 
     rdk = session.rdk
     robot = session.robot()
     nozzle = session.item(cr.NOZZLE, robolink.ITEM_TYPE_TOOL, "nozzle tool")
-    name = session.settings["program"]
+    # another program than the fill's (a touch-up) keeps its targets under a frame of its own
+    frame_name = TARGETS_FRAME if name is None else f"{TARGETS_FRAME} ({name})"
+    name = name or session.settings["program"]
     cr.replace_item(session, name, robolink.ITEM_TYPE_PROGRAM)
-    cr.replace_item(session, TARGETS_FRAME, robolink.ITEM_TYPE_FRAME)
-    frame = rdk.AddFrame(TARGETS_FRAME, robot.Parent())   # identity: the robot base frame
+    cr.replace_item(session, frame_name, robolink.ITEM_TYPE_FRAME)
+    frame = rdk.AddFrame(frame_name, robot.Parent())   # identity: the robot base frame
     prog = rdk.AddProgram(name, robot)
     prog.setPoseFrame(frame)
     prog.setPoseTool(nozzle)

@@ -167,13 +167,28 @@ TRUTH_COLUMNS = (
 )
 
 
-def truth_block(runs: list[dict]) -> str:
-    """The README's whole-crack table: crackfill's runs on every specimen against the
-    targets (mean or worst over the seeds, as each column says; **bold**: over target)."""
-    mine = [r for r in runs if r["method"] == "crackfill adaptive"]
-    out = ("| specimen | " + " | ".join(f"{name} ({how}, <= {target:g})"
-                                        for name, _, how, target, _ in TRUTH_COLUMNS)
-           + " | runs failed |\n|---|" + "---|" * (len(TRUTH_COLUMNS) + 1) + "\n")
+#: The touch-up's targets (issue 20's done-when), per specimen over seeds 0-2, after the
+#: touch-up: every run within them (worst), and the rounds that laid paste.
+TOUCH_UP_COLUMNS = (
+    ("open volume", lambda r: r["truth"]["open_volume_fraction"], "worst", 0.005, "{:.3f}"),
+    ("dense eps", lambda r: r["truth"]["eps_mean_dense"], "worst", 0.08, "{:.3f}"),
+    ("total cycle / ideal", lambda r: r["cycle_s"] / r["ideal_cycle_s"], "worst", 1.25,
+     "{:.3f}"),
+    ("runs touched up", lambda r: sum(1 for x in r["rounds"][1:] if x["ran"]), "sum", None,
+     "{:d}"),
+)
+
+
+def truth_block(runs: list[dict], method: str = "crackfill adaptive",
+                columns=TRUTH_COLUMNS) -> str:
+    """The README's whole-crack table: ``method``'s runs on every specimen against the
+    targets (mean, worst or sum over the seeds, as each column says; **bold**: over
+    target)."""
+    mine = [r for r in runs if r["method"] == method]
+    out = ("| specimen | " + " | ".join(f"{name} ({how}" + (f", <= {target:g})" if target
+                                                            else ")")
+                                        for name, _, how, target, _ in columns)
+           + " | runs failed |\n|---|" + "---|" * (len(columns) + 1) + "\n")
 
     def reasons(rows, key):
         """The distinct reasons of the rows' ``error`` or ``skipped`` messages."""
@@ -184,14 +199,15 @@ def truth_block(runs: list[dict]) -> str:
         rows = [r for r in mine if r["specimen"] == spec]
         done = [r for r in rows if r.get("truth")]
         cells = []
-        for _, get, how, target, fmt in TRUTH_COLUMNS:
+        for _, get, how, target, fmt in columns:
             values = [get(r) for r in done]
             if not values:
                 cells.append("-")
                 continue
-            value = sum(values) / len(values) if how == "mean" else max(values)
+            value = {"mean": sum(values) / len(values), "sum": sum(values)}.get(how,
+                                                                               max(values))
             text = fmt.format(value)
-            cells.append(f"**{text}**" if value > target else text)
+            cells.append(f"**{text}**" if target is not None and value > target else text)
         failed = sum(1 for r in rows if r.get("error"))
         skipped = sum(1 for r in rows if r.get("skipped"))
         cell = f"{failed} ({reasons(rows, 'error')})" if failed else "0"
@@ -270,11 +286,15 @@ def main(argv=None) -> int:
             bench = json.loads((tmp / "bench" / "bench.json").read_text())
             block(DOCS / "bench.md", "bench", bench_block(bench))
             said = crackfill("bench", "--out", str(tmp / "hard"), "--specimens",
-                             "stations/hard_cases", "--methods", "crackfill", "--jobs",
+                             "stations/hard_cases", "--methods", "crackfill", "touch-up",
+                             "--jobs",
                              str(args.jobs), cwd=ROOT)
             print(said.strip().splitlines()[-1])
             hard = json.loads((tmp / "hard" / "bench.json").read_text())
             block(ROOT / "README.md", "truth", truth_block(bench["runs"] + hard["runs"]))
+            block(ROOT / "README.md", "touch-up",
+                  truth_block(bench["runs"] + hard["runs"], "crackfill touch-up",
+                              TOUCH_UP_COLUMNS))
         # every command succeeded: write the pages and the figures
         for page, text in pages.items():
             if page.read_text() != text:

@@ -9,7 +9,8 @@ from conftest import SHORT_CRACK, small_station
 
 from crackfill import compare
 from crackfill.cli import main
-from crackfill.compare import CRACKFILL, PAPER, _groups, _methods, _summary, table2, table3
+from crackfill.compare import (CRACKFILL, PAPER, TOUCH_UP, _groups, _methods, _summary, table2,
+                               table3)
 from crackfill.errors import CrackfillError, NothingToFill
 from crackfill.extrusion import ExtrusionModel
 from crackfill.sim.station import SimStation
@@ -100,11 +101,12 @@ def test_a_method_that_did_not_run_gets_no_row_in_table3():
 def test_method_groups_choose_the_runs():
     assert [m[0] for m in _methods(("crackfill",))] == [CRACKFILL]
     assert [m[0] for m in _methods(("paper",))] == [PAPER]
-    assert len(_methods(("paper-fixed",))) == 5 and len(_methods()) == 7
+    assert [m[0] for m in _methods(("touch-up",))] == [TOUCH_UP]
+    assert len(_methods(("paper-fixed",))) == 5 and len(_methods()) == 8
 
 
 def test_the_runs_of_one_method_are_grouped_to_share_the_stages_before_the_plan():
-    assert _groups(_methods()) == [(0, 1), (1, 7)]          # crackfill's; the paper's six
+    assert _groups(_methods()) == [(0, 2), (2, 8)]          # crackfill's two; the paper's six
     assert _groups(_methods(("crackfill", "paper-fixed"))) == [(0, 1), (1, 6)]
     assert _groups(_methods(("paper",))) == [(0, 1)]
 
@@ -115,7 +117,7 @@ def test_speeds_finished_from_one_run_up_to_the_plan_give_the_rows_of_runs_from_
     station = load_station(path)
     # a model as calibrated (its rows are only read by the paper's adaptive speeds)
     model = ExtrusionModel("flow", {"Q": 919e-9}, {"Q": 0.0}, 0.006, 0.030, source="given")
-    runs = [("paper 10 mm/s", "paper", 0.010), ("paper 20 mm/s", "paper", 0.020)]
+    runs = [("paper 10 mm/s", "paper", 0.010, 0), ("paper 20 mm/s", "paper", 0.020, 0)]
     prepared = compare._prepare(str(path), tmp_path / "small_specimen.toml", 1, "paper", model)
     sim = prepared[0].result.sim
     state = sim.rng.bit_generator.state
@@ -124,7 +126,7 @@ def test_speeds_finished_from_one_run_up_to_the_plan_give_the_rows_of_runs_from_
     assert sim.rng.bit_generator.state == state and sim.surface is sim.pristine
     assert not sim.deposits and prepared[0].result.plan is None
     alone = []
-    for label, method, speed in runs:
+    for label, method, speed, _ in runs:
         with compare._kept_warnings() as caught:
             result = run_workflow(station, seed=1, speed=speed, method=method, model=model,
                                   sim=SimStation(station, rng=np.random.default_rng(1)),

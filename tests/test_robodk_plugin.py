@@ -30,7 +30,7 @@ from robodk_standin import CAMERA, OBJECT, PROGRAM, TOOL, StandIn, free_port  # 
 
 REPO = Path(__file__).resolve().parents[1]
 PLUGIN = REPO / "robodk_plugin"
-ACTIONS = ["SetUpStation", "DetectCrack", "LaserRefine", "GenerateProgram", "Preview",
+ACTIONS = ["SetUpStation", "DetectCrack", "LaserRefine", "GenerateProgram", "Preview", "TouchUp",
            "SendToRobot", "Settings"]
 SETTINGS = "CrackRepairSettings"
 
@@ -399,6 +399,38 @@ def test_generate_program(cell):
     np.testing.assert_allclose(T, plan.strokes[0].poses[0], atol=1e-9)
     assert standin.errors == []
 
+
+@pytest.mark.slow
+def test_touch_up_asks_for_the_rescan_then_plans_what_it_found_open(cell):
+    from crackfill.refine import load_waypoints
+
+    standin, work = cell["standin"], cell["work"]
+    out = ok(run_action("TouchUp", standin.port))
+    assert "no re-scan yet" in out and (work / "rescan_poses.csv").exists()
+    refined, _ = load_waypoints(work / "waypoints.json")
+    # the re-scan the real laser would record: level everywhere but points 2-6 of the first
+    # stroke, where a 12 x 6 mm V (36 mm^2) is still open
+    x = np.linspace(-50.0, 50.0, 512)
+    (work / "post_scans").mkdir()
+    for k, stroke in enumerate(refined):
+        rows = ["profile,x_mm,z_mm"]
+        for i in range(len(stroke.points)):
+            dip = 6.0 * np.clip(1 - np.abs(x) / 6.0, 0, None) if k == 0 and 2 <= i <= 6 else 0 * x
+            rows += [f"{i},{a:.4f},{150 + b:.4f}" for a, b in zip(x, dip)]
+        (work / "post_scans" / f"stroke_{k}.csv").write_text("\n".join(rows) + "\n")
+    out = ok(run_action("TouchUp", standin.port))
+    assert "5 touched up in 1 stroke(s)" in out, out
+    plan = FillPlan.load(work / "touch_up.plan.json")
+    assert len(plan.strokes) == 1
+    assert "def " in (work / "touch_up.script").read_text()
+    (prog,) = standin.named("Crack Repair fill touch-up", PROGRAM)
+    moves = [i for i in prog.data["instructions"] if i[0] in ("movej", "movel")]
+    assert len(moves) == sum(len(s.poses) + 3 for s in plan.strokes) + 2
+    # the touch-up's points lie on the open stretch of the first stroke
+    P = plan.strokes[0].points
+    near = np.linalg.norm(P[:, None] - refined[0].points[None, 1:8], axis=2).min(axis=1)
+    assert near.max() < 3e-3
+    assert standin.errors == []
 
 @pytest.mark.slow
 def test_preview_runs_the_program(cell):

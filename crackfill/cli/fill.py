@@ -134,6 +134,48 @@ def _plan(args: argparse.Namespace) -> int:
     return 0
 
 
+def _touch_up(args: argparse.Namespace) -> int:
+    from crackfill.extrusion import ExtrusionModel
+    from crackfill.fileio import check_output_file, write_atomic
+    from crackfill.fillplan import describe
+    from crackfill.recorded import scan_pose_table
+    from crackfill.refine import load_waypoints
+    from crackfill.touchup import from_recorded, rescan_poses
+
+    if (args.post_scans is None) == (args.scan_poses is None):
+        raise CrackfillError("give POST_SCANS (the profiles recorded after the fill) with "
+                             "--model and -o PLAN.json, or --scan-poses FILE (where to record "
+                             "them)")
+    if args.post_scans is not None and (args.model is None or args.output is None):
+        raise CrackfillError("POST_SCANS needs --model MODEL.json and -o PLAN.json")
+    check_output_file(args.scan_poses if args.scan_poses is not None else args.output)
+    refined, made_on = load_waypoints(args.waypoints)
+    station = file_station(args.station, made_on, args.waypoints, made="measured on",
+                           holds="points", verb="touch up")
+    if args.scan_poses is not None:
+        poses, joints = rescan_poses(refined, station)
+        path = write_atomic(args.scan_poses, scan_pose_table(poses, joints))
+        print(f"wrote {path}: {sum(len(p) for p in poses)} re-scan poses, one per waypoint of "
+              f"{args.waypoints}; record a profile at each after the fill (the layout 'crackfill "
+              f"refine --profiles' reads), then run: crackfill touch-up DIR --waypoints "
+              f"{args.waypoints} --model MODEL.json -o touch_up.json")
+        return 0
+    model = ExtrusionModel.load(args.model)
+    result, selection, fill = from_recorded(refined, args.post_scans, model, station)
+    summary = fill.summary()
+    print(f"re-scan: fill error eps mean {summary['eps_mean']:.3f}, signed "
+          f"{summary['eps_signed_mean']:+.3f} ({summary['n_points']} points measured, "
+          f"{summary['n_failed']} failed)")
+    print(selection.describe())
+    if result is None:
+        print("nothing to touch up: no plan written")
+        return 0
+    path = result.save(args.output)
+    print(describe(result))
+    print(f"wrote {path}")
+    return 0
+
+
 def _compile(args: argparse.Namespace) -> int:
     from datetime import datetime, timezone
     from pathlib import Path
@@ -262,6 +304,36 @@ def add_commands(sub) -> None:
     plan_cmd.add_argument("-o", "--output", required=True, metavar="PLAN.json",
                           help="fill plan file to write")
     plan_cmd.set_defaults(func=_plan)
+
+    touch = sub.add_parser(
+        "touch-up",
+        help="plan a touch-up from the profiles recorded after a fill",
+        description="Read the profiles recorded after a fill at the waypoints' re-scan poses "
+        "(POST_SCANS: a folder in the layout 'crackfill refine --profiles' reads), measure what "
+        "is still open at each point, and plan strokes over the stretches open beyond the "
+        "station's [plan] touch_up_tolerance (and touch_up_floor_mm2), with speeds from the "
+        "extrusion model for the area still open; no paste where the crack is level or "
+        "overfilled, nor where a bead would overfill more than it fills (said, with the points "
+        "and why). Writes PLAN.json for 'crackfill compile', as 'crackfill plan' does, or "
+        "nothing when nothing is left to lay. --scan-poses FILE writes where to record the "
+        "profiles instead.",
+        epilog="examples:\n  crackfill touch-up --waypoints out/waypoints.json --scan-poses "
+        "rescan_poses.csv\n  crackfill touch-up post_scans/ --waypoints out/waypoints.json "
+        "--model out/model.json -o touch_up.json\n  crackfill compile touch_up.json -o "
+        "touch_up.script",
+    )
+    touch.add_argument("post_scans", nargs="?", default=None, metavar="POST_SCANS",
+                       help="folder of the profiles recorded after the fill (stroke_<k>.csv or "
+                       "stroke_<k>_point_<i>.csv)")
+    touch.add_argument("--waypoints", required=True, metavar="WAYPOINTS.json",
+                       help="the refined waypoints the fill was planned from")
+    touch.add_argument("--model", metavar="MODEL.json", help="extrusion model JSON")
+    touch.add_argument("--station", default=None,
+                       help="station file or shipped name (default: the waypoints' station)")
+    touch.add_argument("--scan-poses", metavar="FILE",
+                       help="write the re-scan poses (CSV) to record the profiles at, and stop")
+    touch.add_argument("-o", "--output", metavar="PLAN.json", help="touch-up plan to write")
+    touch.set_defaults(func=_touch_up)
 
     compile_cmd = sub.add_parser(
         "compile",

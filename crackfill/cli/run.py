@@ -32,8 +32,11 @@ def _run(args: argparse.Namespace) -> int:
           f"method {args.method}, speed "
           f"{speed if isinstance(speed, str) else f'{speed * 1e3:g} mm/s'}",
           flush=True)
+    touch_up = args.touch_up if args.touch_up is not None else (
+        1 if args.method == "crackfill" else 0)
     result = run_workflow(station, seed=args.seed, speed=speed, method=args.method,
-                          model=model, progress=lambda line: print(line, flush=True))
+                          model=model, touch_up=touch_up,
+                          progress=lambda line: print(line, flush=True))
     written = write_run(result, args.out)
     summary = result.fill.summary()
     print(f"fill error eps: mean {summary['eps_mean']:.3f}, median {summary['eps_median']:.3f}, "
@@ -46,7 +49,16 @@ def _run(args: argparse.Namespace) -> int:
           f"extruded along, spill {truth['spill_mm3']:.0f} mm^3")
     print(f"laser vs truth {result.localization['laser_vs_truth_rms_mm']:.3f} mm RMS, RGB-D vs "
           f"truth {result.localization['rgbd_vs_truth_rms_mm']:.2f} mm RMS")
-    print(f"cycle {result.timing['cycle_s']:.2f} s (ideal {result.timing['ideal_cycle_s']:.2f} s), "
+    for r in result.rounds[1:]:
+        d = r.summary()
+        print(f"touch-up {r.index}: " + (
+            f"{d['points_touched']} points in {d['strokes']} stroke(s), cycle {d['cycle_s']:.2f} s"
+            f", {d['extruded_mm3']:.0f} mm^3; then eps {d['eps_mean']:.3f}, open "
+            f"{d['open_volume_fraction']:.1%}, dense eps {d['eps_mean_dense']:.3f}"
+            if r.ran else r.note))
+    print(f"cycle {result.timing['cycle_s']:.2f} s"
+          + (f" with {result.timing['touch_up_s']:.2f} s of touch-up"
+             if result.timing["touch_up_s"] else "") + f" (ideal {result.timing['ideal_cycle_s']:.2f} s), "
           f"pipeline {result.timing['pipeline_s']:.2f} s, total {time.perf_counter() - start:.1f} s")
     print(f"wrote {len(written)} files in {args.out}: report.html, report.json, preview.html "
           "(the program in 3D), fill.script, plan.json, waypoints.json, model.json and figures")
@@ -129,13 +141,17 @@ def add_commands(sub) -> None:
         help="the whole workflow on the embedded simulated station",
         description="Capture, detect, route, laser scan and refine, calibrate (or --model), "
         "plan, compile and check the URScript, interpret it, simulate the fill, re-scan and "
-        "validate; one progress line per stage with its time. Writes DIR/fill.script, "
-        "plan.json, waypoints.json, model.json, report.json (keys in the README), report.html "
-        "and the figures.",
+        "validate; then touch up what the re-scan still finds open (--touch-up rounds: "
+        "re-scan, touch-up, re-scan); one progress line per stage with its time. Writes "
+        "DIR/fill.script, plan.json, waypoints.json, model.json, touch_up_<n>.script and "
+        "touch_up_<n>.plan.json of each touch-up, report.json (keys in the README), "
+        "report.html and the figures.",
         epilog="examples:\n  crackfill run --out out/\n"
         "  crackfill run --specimen y_branch --seed 3 --out out_y/\n"
         "  crackfill run --speed 10 --out fixed10/        (fixed 10 mm/s, as the paper's Table 2)\n"
-        "  crackfill run --method paper --out paper/      (the paper's method, for comparison)",
+        "  crackfill run --method paper --out paper/      (the paper's method, for comparison)\n"
+        "  crackfill run --touch-up 0 --out once/         (the fill alone, no touch-up)\n"
+        "  crackfill run --touch-up 3 --out three/        (up to three touch-up rounds)",
     )
     run.add_argument("station", nargs="?", default=None,
                      help="station file or shipped name (default: the default station)")
@@ -148,6 +164,10 @@ def add_commands(sub) -> None:
                      help="crackfill's method (default) or the paper's, for comparison")
     run.add_argument("--model", metavar="MODEL.json",
                      help="extrusion model to use instead of calibrating first")
+    run.add_argument("--touch-up", type=_rounds_arg, metavar="N", default=None,
+                     help="touch-up rounds after the fill, at most (default 1 with crackfill's "
+                     "method, 0 with the paper's; 0: none): each lays what the re-scan still "
+                     "finds open beyond [plan] touch_up_tolerance")
     run.set_defaults(func=_run)
 
     bench = sub.add_parser(
@@ -156,8 +176,8 @@ def add_commands(sub) -> None:
         description="Without --out: time each part on this machine and print the figures "
         "(simulated camera frame, laser profile, deposition, kinematics, specimen mesh, plan, "
         "compile, URScript check, and crackfill run's pipeline per stage, best and median). "
-        "With --out: run crackfill's method and the paper's (its "
-        "adaptive mode and fixed 6, 8, 10, 15, 20 mm/s) side by side on the same specimens, "
+        "With --out: run crackfill's method (without and with a touch-up round) and the "
+        "paper's (its adaptive mode and fixed 6, 8, 10, 15, 20 mm/s) side by side on the same specimens, "
         "seeds and calibration, print Table 2- and Table 3-style tables and write "
         "DIR/bench.json (runs and summary: eps_ratio_worst, cycle_ratio_worst, and the "
         "truth's open_volume_fraction_worst, eps_mean_dense_worst; coverage_worst).",
@@ -176,14 +196,26 @@ def add_commands(sub) -> None:
                        "folders of them (default: every shipped specimen)")
     bench.add_argument("--seeds", type=int, metavar="N", help="seeds 0..N-1 (default 3)")
     bench.add_argument("--methods", nargs="+", metavar="GROUP",
-                       help="methods of the comparison: crackfill (adaptive), paper (its "
-                       "adaptive mode), paper-fixed (6-20 mm/s); default all")
+                       help="methods of the comparison: crackfill (adaptive), touch-up "
+                       "(crackfill's with one touch-up round), paper (its adaptive mode), "
+                       "paper-fixed (6-20 mm/s); default all")
     bench.add_argument("--station", default=None,
                        help="station the specimens are put on (default: the default station)")
     bench.add_argument("--jobs", type=_jobs_arg, metavar="N",
                        help="processes the comparison runs in (default: one per CPU this "
                        "process may use); the results are the same for any N")
     bench.set_defaults(func=_bench)
+
+
+def _rounds_arg(text: str) -> int:
+    """``--touch-up``: a whole number of rounds, 0 or more."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: give a whole number of rounds, 0 or more")
+    return value
 
 
 def _jobs_arg(text: str) -> int:

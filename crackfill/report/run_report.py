@@ -5,10 +5,15 @@ report.json keys (documented in the README; stable once published)::
     station, seed
     fill: eps_mean, eps_std, eps_median, eps_signed_mean, n_points, coverage, open_past_ends_mm,
           truth {open_volume_fraction, spill_mm3, groove_volume_mm3, eps_mean_dense,
-                 eps_p95_dense, length_found_fraction, n_dense}  (the simulator's truth)
+                 eps_p95_dense, length_found_fraction, n_dense}  (the simulator's truth),
+          rounds [{round, kind ("fill" | "touch-up"), ran, strokes, cycle_s, planned_mm3,
+                   extruded_mm3, eps_mean, eps_signed_mean, coverage, eps_mean_dense,
+                   eps_signed_mean_dense, open_volume_fraction, spill_mm3; a touch-up also
+                   points_open, points_touched, skipped {reason: points}, and note when it
+                   laid nothing}]   (fill.* above: after the last round)
     localization: rgbd_vs_truth_rms_mm, laser_vs_truth_rms_mm,
                   rgbd_vs_laser_mean_abs_mm {x, y, z, distance}
-    timing: cycle_s, ideal_cycle_s, pipeline_s
+    timing: cycle_s (the fill and every touch-up), ideal_cycle_s, pipeline_s, touch_up_s
     script: path, lines, check_errors
 
 and, beside them, ``method``, ``speed``, ``stages`` and ``material`` (may grow).
@@ -56,7 +61,8 @@ def report_dict(result, *, script_path: str) -> dict:
                                          "eps_signed_mean", "n_points")}
         | {"coverage": result.coverage,
            "open_past_ends_mm": sum(e.length for e in result.end_rescans) * 1e3,
-           "truth": result.truth.summary()},
+           "truth": result.truth.summary(),
+           "rounds": [r.summary() for r in result.rounds]},
         "localization": {k: loc[k] for k in ("rgbd_vs_truth_rms_mm", "laser_vs_truth_rms_mm",
                                              "rgbd_vs_laser_mean_abs_mm")},
         "timing": dict(result.timing),
@@ -134,9 +140,12 @@ def _figure_jobs(result) -> list[_Figure]:
         s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(r.points, axis=0), axis=1))])
         arcs.append(start + s)
         start += s[-1]
+    series = [(("fill" if r.index == 0 else f"after touch-up {r.index}"),
+               np.concatenate(arcs), r.fill.eps_signed) for r in result.rounds if r.ran]
     jobs.append(_Figure("fill_error.png", fill_error_figure,
-                        ([(result.method, np.concatenate(arcs), result.fill.eps_signed)],),
-                        {"title": f"signed fill error per point ({name})"}))
+                        (series or [(result.method, np.concatenate(arcs),
+                                     result.fill.eps_signed)],),
+                        {"title": f"signed fill error per point after each round ({name})"}))
     return jobs
 
 
@@ -237,6 +246,9 @@ def write_run(result, out) -> list[Path]:
     with output_folder(out) as tmp:
         written = [write_atomic(tmp / "fill.script", result.script),
                    result.plan.save(tmp / "plan.json"),
+                   *[path for r in result.rounds[1:] if r.ran for path in (
+                       write_atomic(tmp / f"touch_up_{r.index}.script", r.script),
+                       r.plan.save(tmp / f"touch_up_{r.index}.plan.json"))],
                    save_waypoints(tmp / "waypoints.json", result.refined,
                                   station=result.station.name),
                    model.save(tmp / "model.json")]
