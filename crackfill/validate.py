@@ -101,7 +101,8 @@ def fill_errors(strokes, post_profiles) -> FillErrors:
                           np.nanmedian(stroke.width) if np.isfinite(stroke.width).any()
                           else FLAT_HALF_WIDTH * 2)
         for P, area, width, profile in zip(stroke.points, stroke.area, widths, profiles):
-            m = analyze(profile.x, profile.z, expect_x=0.0)
+            x, z = profile.x, profile.z
+            m = analyze(x, z, expect_x=0.0)
             elsewhere = m.ok and (m.left_x > width / 2 or m.right_x < -width / 2)
             if elsewhere or (not m.ok and not m.reason.startswith("flat profile")):
                 # another groove or a shadow farther along the line can spoil the whole line
@@ -109,17 +110,18 @@ def fill_errors(strokes, post_profiles) -> FillErrors:
                 # level (a branch's line reaching the main crack): look again at the crack and
                 # its bead only
                 near = np.abs(profile.x) <= width / 2 + RESCAN_MARGIN
-                retry = analyze(np.where(near, profile.x, np.nan),
-                                np.where(near, profile.z, np.nan), expect_x=0.0,
+                near_x = np.where(near, profile.x, np.nan)
+                near_z = np.where(near, profile.z, np.nan)
+                retry = analyze(near_x, near_z, expect_x=0.0,
                                 min_valid=max(int(near.sum() // 3), 10))
                 if retry.ok or retry.reason.startswith("flat profile"):
-                    m = retry
+                    m, x, z = retry, near_x, near_z
             if m.ok:
                 b, a, why, c = m.area_below, m.area_above, "", m.centre_x
             elif m.reason.startswith("flat profile"):
                 # no feature above the analysis threshold (0.05 mm): what is left over the
                 # crack's width is still counted, not rounded to 0
-                b, a = _residual_areas(profile.x, profile.z, width / 2)
+                b, a = _residual_areas(x, z, width / 2)
                 why, c = "flat profile", 0.0
             else:
                 b, a, why, c = np.nan, np.nan, m.reason, np.nan

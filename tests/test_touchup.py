@@ -130,3 +130,63 @@ def test_one_round_brings_a_clogged_stroke_within_tolerance_and_leaves_the_other
     assert [r["kind"] for r in rounds] == ["fill", "touch-up"]
     assert rounds[1]["open_volume_fraction"] < rounds[0]["open_volume_fraction"] / 5
     assert result.timing["cycle_s"] == pytest.approx(rounds[0]["cycle_s"] + rounds[1]["cycle_s"])
+
+
+def _recorded_line(station, n: int = 9) -> RefinedStroke:
+    """A line of waypoints on the default station's specimen top face, 5 mm apart."""
+    from crackfill import geometry
+
+    T = station.specimen.T_base_specimen
+    local = np.column_stack([np.linspace(-20e-3, 20e-3, n), np.zeros(n), np.zeros(n)])
+    points = geometry.apply(T, local)
+    return RefinedStroke(points, points.copy(), np.tile(T[:3, 2], (n, 1)), np.full(n, 40e-6),
+                         np.full(n, 10e-3), np.full(n, 8e-3), np.ones(n, bool), ("",) * n, 0)
+
+
+def _write_scans(folder, n: int, open_points=()):
+    """stroke_0.csv: a level profile at every point but ``open_points``, where a 12 x 6 mm V
+    (36 mm^2) is still open."""
+    x = np.linspace(-50.0, 50.0, 512)
+    rows = ["profile,x_mm,z_mm"]
+    for i in range(n):
+        dip = 6.0 * np.clip(1 - np.abs(x) / 6.0, 0, None) if i in open_points else 0 * x
+        rows += [f"{i},{a:.4f},{150 + b:.4f}" for a, b in zip(x, dip)]
+    folder.mkdir()
+    (folder / "stroke_0.csv").write_text("\n".join(rows) + "\n")
+
+
+def test_touch_up_command_from_recorded_rescans(tmp_path, capsys):
+    from crackfill.cli import main
+    from crackfill.fillplan import FillPlan
+    from crackfill.refine import save_waypoints
+
+    station = load_station()
+    stroke = _recorded_line(station)
+    waypoints = save_waypoints(tmp_path / "waypoints.json", [stroke], station=station.name)
+    model = _model().save(tmp_path / "model.json")
+    assert main(["touch-up", "--waypoints", str(waypoints), "--scan-poses",
+                 str(tmp_path / "poses.csv")]) == 0
+    assert "9 re-scan poses" in capsys.readouterr().out
+    _write_scans(tmp_path / "level", 9)
+    out_plan = tmp_path / "touch.json"
+    assert main(["touch-up", str(tmp_path / "level"), "--waypoints", str(waypoints),
+                 "--model", str(model), "-o", str(out_plan)]) == 0
+    assert "nothing to touch up" in capsys.readouterr().out and not out_plan.exists()
+    _write_scans(tmp_path / "open", 9, open_points=range(3, 7))
+    assert main(["touch-up", str(tmp_path / "open"), "--waypoints", str(waypoints),
+                 "--model", str(model), "-o", str(out_plan)]) == 0
+    out = capsys.readouterr().out
+    assert "4 of 9 points open; 4 touched up in 1 stroke(s)" in out, out
+    (laid,) = FillPlan.load(out_plan).strokes
+    # from half way before point 3 to half way after point 6
+    span = np.linalg.norm(laid.points[-1] - laid.points[0])
+    assert span == pytest.approx(0.020, abs=1e-4)
+
+
+def test_touch_up_command_says_what_it_needs(tmp_path, capsys):
+    from crackfill.cli import main
+
+    assert main(["touch-up", "--waypoints", str(tmp_path / "w.json")]) == 1
+    assert "give POST_SCANS" in capsys.readouterr().err
+    assert main(["touch-up", str(tmp_path), "--waypoints", str(tmp_path / "w.json")]) == 1
+    assert "POST_SCANS needs --model MODEL.json and -o PLAN.json" in capsys.readouterr().err

@@ -51,3 +51,16 @@ def test_a_residual_below_the_analysis_threshold_still_counts():
     assert errors.reasons == ("flat profile",)
     assert errors.post_below[0] == pytest.approx(3e-5 * 0.012 / 2, rel=0.05)
     assert errors.eps_signed[0] < 0
+
+
+def test_an_open_groove_beside_a_level_crack_is_not_the_crack():
+    # a branch's line near its node also crosses the main crack, still open 25 mm along the
+    # line: once the branch is level that groove is the only feature on the line
+    pre = 0.009 * 0.012 / 2
+    z = STANDOFF + 0.006 * np.clip(1 - np.abs(X - 0.025) / 0.006, 0, None)
+    beside = LaserProfile(x=X, z=z, T_base_flange=np.eye(4))
+    errors = fill_errors([stroke(2, pre)], [[beside, profile(0.003)]])
+    assert errors.eps[0] == pytest.approx(0.0, abs=0.01)
+    assert errors.centre[0] == 0.0                     # the level crack, at the point
+    assert errors.eps[1] == pytest.approx(1 / 3, abs=0.01)
+    assert abs(errors.centre[1]) < 1e-3
