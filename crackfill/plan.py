@@ -84,7 +84,7 @@ from crackfill.limits import (BLEND_DEVIATION_MAX, BLEND_FRACTION, MIN_SPACING, 
                               joint_speed_limit, limited_speeds, movej_peak_speed, turn_angles)
 from crackfill.motion import run_motion
 
-__all__ = ["plan", "PlanWarning", "FLOW_MISMATCH", "HAIRLINE_FRACTION"]
+__all__ = ["plan", "PlanWarning", "FLOW_MISMATCH", "HAIRLINE_FRACTION", "true_runs", "section_volume"]
 
 
 #: Corners turning more than this (rad) keep their neighbours at least the room their blend
@@ -257,7 +257,7 @@ def _split_passes(target: np.ndarray, capacity: float, cfg, name: str, source: n
     while changed:
         changed = False
         for p in range(1, int(need.max())):
-            for lo, hi in _runs(need > p):
+            for lo, hi in true_runs(need > p):
                 if hi - lo == 1:
                     j = lo - 1 if lo == len(need) - 1 or (lo > 0 and target[lo - 1]
                                                           >= target[lo + 1]) else lo + 1
@@ -335,7 +335,7 @@ def _sideways(P: np.ndarray, N: np.ndarray) -> np.ndarray:
     return across / np.linalg.norm(across, axis=1, keepdims=True)
 
 
-def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+def true_runs(mask: np.ndarray) -> list[tuple[int, int]]:
     """``[lo, hi)`` of each run of True."""
     m = np.concatenate([[False], np.asarray(mask, bool), [False]]).astype(int)
     d = np.diff(m)
@@ -623,7 +623,7 @@ def plan(strokes, model, station, *, speed="adaptive", cracks=None,
     out, q_seed, travel_limit, flows = [], np.array(robot.home, dtype=float), math.inf, []
     cleaned = {k: _clean(stroke, k) for k, stroke in chosen}
     # the last stroke holds until at most air_ooze of the plan's volume is still to come
-    own = sum(_volume(c[0], c[2] * overfill) for c in cleaned.values())
+    own = sum(section_volume(c[0], c[2] * overfill) for c in cleaned.values())
     air = (cfg.air_ooze * (own if ooze_of is None else ooze_of) if mode == "adaptive"
            else None)
     last = None          # the _Call that planned out[-1]
@@ -652,7 +652,7 @@ def plan(strokes, model, station, *, speed="adaptive", cracks=None,
                     else _split_passes(target, capacity, cfg, name, source))
             layers = int(need.max())
             runs = [(j, p, lo, hi) for j in range(len(offsets)) for p in range(layers)
-                    for lo, hi in _runs(need > p)]
+                    for lo, hi in true_runs(need > p)]
             for c, (j, p, lo, hi) in enumerate(runs):
                 Pj = P if side is None else P + offsets[j][:, None] * side
                 # a pass after the first starts at whichever of its ends is nearer the end of
@@ -743,7 +743,7 @@ def _with_leads(fill_plan: FillPlan, dead_time: float) -> FillPlan:
     return dataclasses.replace(fill_plan, strokes=strokes)
 
 
-def _volume(P: np.ndarray, area: np.ndarray) -> float:
+def section_volume(P: np.ndarray, area: np.ndarray) -> float:
     """Volume (m^3) of a section ``area`` (m^2) along the points ``P``."""
     return float(np.sum((area[1:] + area[:-1]) / 2 * np.linalg.norm(np.diff(P, axis=0), axis=1)))
 

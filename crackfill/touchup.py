@@ -50,7 +50,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from crackfill.errors import CrackfillError
-from crackfill.plan import plan
+from crackfill.plan import plan, section_volume, true_runs
 from crackfill.refine import RefinedStroke
 from crackfill.validate import FillErrors
 
@@ -118,15 +118,11 @@ def select(refined: list[RefinedStroke], fill: FillErrors, model, station) -> Se
     cfg = station.plan
     smallest = float(model.area(model.v_max))
     strokes, spans, skipped, n_open = [], [], {key: [] for key in REASONS}, 0
-    offset = 0
+    ends = np.cumsum([0] + [len(stroke.points) for stroke in refined])
     for k, stroke in enumerate(refined):
-        n = len(stroke.points)
-        pre = fill.pre_area[offset:offset + n]
-        below = fill.post_below[offset:offset + n]
-        above = fill.post_above[offset:offset + n]
-        offset += n
-        centre = (np.zeros(n) if fill.centre is None
-                  else np.abs(fill.centre[offset - n:offset]))
+        n, part = len(stroke.points), slice(ends[k], ends[k + 1])
+        pre, below, above = fill.pre_area[part], fill.post_below[part], fill.post_above[part]
+        centre = np.zeros(n) if fill.centre is None else np.abs(fill.centre[part])
         width = np.asarray(stroke.width, dtype=float)
         half = np.where(np.isfinite(width), width,
                         np.nanmedian(width) if np.isfinite(width).any() else np.inf) / 2
@@ -149,16 +145,10 @@ def select(refined: list[RefinedStroke], fill: FillErrors, model, station) -> Se
                 skipped["beside_overfill"].append((k, int(i)))
                 lay[i] = False
         n_open += int(is_open.sum())
-        for lo, hi in _runs(lay):
+        for lo, hi in true_runs(lay):
             strokes.append(_stretch(stroke, lo, hi, below * share))
             spans.append((k, lo, hi))
     return Selection(strokes, spans, len(fill.eps), n_open, skipped)
-
-
-def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    """``[lo, hi)`` of each run of True."""
-    edges = np.diff(np.concatenate([[0], np.asarray(mask, int), [0]]))
-    return list(zip(np.flatnonzero(edges == 1).tolist(), np.flatnonzero(edges == -1).tolist()))
 
 
 def _stretch(stroke: RefinedStroke, lo: int, hi: int, area: np.ndarray) -> RefinedStroke:
@@ -191,8 +181,7 @@ def _stretch(stroke: RefinedStroke, lo: int, hi: int, area: np.ndarray) -> Refin
 
 
 def _volume(stroke: RefinedStroke) -> float:
-    P, A = stroke.points, stroke.own_area
-    return float(np.sum((A[1:] + A[:-1]) / 2 * np.linalg.norm(np.diff(P, axis=0), axis=1)))
+    return section_volume(stroke.points, stroke.own_area)
 
 
 def plan_touch_up(selection: Selection, refined: list[RefinedStroke], model, station):

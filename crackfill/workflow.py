@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from crackfill import baseline, validate
+from crackfill import baseline, touchup, validate
 from crackfill.errors import CrackfillError
 from crackfill.pipeline import capture_pose, find_cracks, route_from_refined, scan_and_refine
 from crackfill.plan import plan as crackfill_plan
@@ -42,7 +42,7 @@ from crackfill.urscript.compiler import make_program
 from crackfill.urscript.interpret import interpret
 
 __all__ = ["Method", "METHODS", "RunResult", "Round", "Prepared", "run_workflow",
-           "prepare_run", "finish_run", "touch_up_rounds"]
+           "prepare_run", "finish_run"]
 
 
 @dataclass(frozen=True)
@@ -250,7 +250,7 @@ def run_workflow(station: Station, *, seed: int = 0, speed: str | float = "adapt
     sim : SimStation, optional
         The simulator to run on (default: a new one for ``station`` seeded with ``seed``).
     touch_up : int
-        Touch-up rounds after the fill, at most (:func:`touch_up_rounds`; 0: none).
+        Touch-up rounds after the fill, at most (:func:`_touch_up_rounds`; 0: none).
     progress : callable or None
         Called with one line per finished stage.
     """
@@ -405,11 +405,11 @@ def finish_run(prepared: Prepared, *, speed: str | float = "adaptive", touch_up:
     result.rounds = [Round(0, result.plan, result.script, result.diagnostics, result.trajectory,
                            result.motion, result.deposit, result.post_profiles, result.fill,
                            result.truth, result.coverage)]
-    touch_up_rounds(result, touch_up, stages, scan_poses_post)
+    _touch_up_rounds(result, touch_up, stages, scan_poses_post)
     return result
 
 
-def touch_up_rounds(result: RunResult, n: int, stages: "_Stages", poses: list) -> None:
+def _touch_up_rounds(result: RunResult, n: int, stages: "_Stages", poses: list) -> None:
     """Up to ``n`` touch-up rounds after the fill: from the last re-scan, the strokes of
     :func:`crackfill.touchup.select`, planned (:func:`crackfill.plan.plan`, one pass along
     each), compiled, checked, interpreted and run on the simulator, then the points
@@ -417,22 +417,14 @@ def touch_up_rounds(result: RunResult, n: int, stages: "_Stages", poses: list) -
     nothing is left to lay (every point within tolerance, or skipped and said why).
     ``result``'s fill, truth, coverage, post profiles and timing end as the last round
     left the specimen; each round is in ``result.rounds``."""
-    from crackfill import touchup
-
     station, timed, model = result.station, stages.sim, result.model
     for index in range(1, n + 1):
         last = result.rounds[-1]
         name = f"touch-up {index}"
         with stages.named(name):
-            selection = touchup.select(result.refined, last.fill, model, station)
-        if not selection.strokes:
-            result.rounds.append(Round(index, selection=selection,
-                                       note=f"nothing to lay: {selection.describe()}"))
-            stages.done(name, 0.0, result.rounds[-1].note)
-            break
-
-        with stages.named(name):
-            plan, selection = touchup.plan_touch_up(selection, result.refined, model, station)
+            plan, selection = touchup.plan_touch_up(
+                touchup.select(result.refined, last.fill, model, station), result.refined,
+                model, station)
         if plan is None:
             result.rounds.append(Round(index, selection=selection,
                                        note=f"nothing to lay: {selection.describe()}"))

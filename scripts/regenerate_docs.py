@@ -292,7 +292,7 @@ def main(argv=None) -> int:
             print(said.strip().splitlines()[-1])
             hard = json.loads((tmp / "hard" / "bench.json").read_text())
             block(ROOT / "README.md", "truth", truth_block(bench["runs"] + hard["runs"]))
-            block(ROOT / "README.md", "touch-up",
+            block(DOCS / "touch_up.md", "touch-up",
                   truth_block(bench["runs"] + hard["runs"], "crackfill touch-up",
                               TOUCH_UP_COLUMNS))
         # every command succeeded: write the pages and the figures

@@ -34,7 +34,7 @@ def test_every_relative_link_leads_to_a_file(page):
 def test_the_generated_blocks_are_the_scripts():
     written = {"headline": "README.md", "run": "docs/run.md",
                "calibration": "docs/calibration.md", "bench": "docs/bench.md",
-               "truth": "README.md"}
+               "truth": "README.md", "touch-up": "docs/touch_up.md"}
     found = {}
     for page in PAGES:
         text = re.sub(r"`[^`\n]*`", "", page.read_text())      # not the ones quoted in prose

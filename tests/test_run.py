@@ -41,7 +41,12 @@ def test_report_json_has_the_documented_keys_and_meets_the_targets(small_run):
     report = json.loads((small_run / "report.json").read_text())
     assert report["station"] == "small" and report["seed"] == 1
     assert set(report["fill"]) == {"eps_mean", "eps_std", "eps_median", "eps_signed_mean",
-                                   "n_points", "coverage", "open_past_ends_mm", "truth"}
+                                   "n_points", "coverage", "open_past_ends_mm", "truth",
+                                   "rounds"}
+    # the default run touches up once: the fill, then a round that ran or said why not
+    fill, touch = report["fill"]["rounds"]
+    assert fill["kind"] == "fill" and fill["ran"] and touch["kind"] == "touch-up"
+    assert touch["ran"] or touch["note"].startswith("nothing to lay")
     assert 0.9 <= report["fill"]["coverage"] <= 1 and report["fill"]["open_past_ends_mm"] < 5
     assert set(report["fill"]["truth"]) == {
         "open_volume_fraction", "spill_mm3", "groove_volume_mm3", "eps_mean_dense",
@@ -50,7 +55,7 @@ def test_report_json_has_the_documented_keys_and_meets_the_targets(small_run):
                                            "rgbd_vs_laser_mean_abs_mm"}
     assert set(report["localization"]["rgbd_vs_laser_mean_abs_mm"]) == {"x", "y", "z",
                                                                         "distance"}
-    assert set(report["timing"]) == {"cycle_s", "ideal_cycle_s", "pipeline_s"}
+    assert set(report["timing"]) == {"cycle_s", "ideal_cycle_s", "pipeline_s", "touch_up_s"}
     assert set(report["script"]) == {"path", "lines", "check_errors"}
     assert report["script"]["check_errors"] == 0
     assert report["fill"]["n_points"] >= 10

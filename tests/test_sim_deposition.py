@@ -120,6 +120,25 @@ def test_flow_history_and_volume_balance_match_the_analytic_response(station, sp
     assert dep.volume_in_grooves > 0 and dep.volume_off_specimen == 0.0
 
 
+def test_a_starved_stroke_gets_its_share_of_the_flow_and_the_others_all_of_it(
+        station, specimen, hf):
+    # two strokes of 4 s each (on at 1 and 7 s); a clog in the second ([sim] starve_*)
+    traj = straight_pass(station, speed=0.010, on=(1.0, 7.0), off=(5.0, 11.0))
+    ex = dataclasses.replace(station.extruder, lag=0.3, dead_time=0.1)
+
+    def volume(starve):
+        dep = deposit(specimen, hf, traj, T_base_specimen=station.specimen.T_base_specimen,
+                      extruder=ex, nozzle_diameter=station.tool.nozzle_diameter,
+                      rng=np.random.default_rng(0), starve=starve)
+        return dep.deposited_volume, dep.q_run
+
+    full, q_run = volume(None)
+    assert full == pytest.approx(q_run * 8.0, rel=5e-3)
+    assert volume((1, 0.25))[0] == pytest.approx(q_run * (4.0 + 0.25 * 4.0), rel=5e-3)
+    assert volume((0, 0.0))[0] == pytest.approx(q_run * 4.0, rel=5e-3)
+    assert volume((2, 0.0))[0] == pytest.approx(full, rel=1e-12)   # no third stroke
+
+
 def test_program_end_switches_the_extruder_off(station, specimen, hf):
     traj = straight_pass(station, speed=0.010, off=())          # never commanded off
     dep = run(station, specimen, hf, traj, lag=0.2, dead_time=0.1)
