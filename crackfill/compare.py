@@ -17,6 +17,11 @@ run from the start would give. bench.json holds one row per run and a summary:
   (``fill.truth`` of the run report: the simulator's truth, not crackfill's waypoints);
 * ``coverage_worst``: the smallest over specimens of crackfill's seed-mean ``fill.coverage``
   (its own re-scan, past the strokes' ends too: :mod:`crackfill.rescan`);
+* ``touch_up_open_volume_fraction_worst``, ``touch_up_eps_mean_dense_worst``,
+  ``touch_up_cycle_over_ideal_worst``: the worst run of crackfill with one touch-up round
+  (:mod:`crackfill.touchup`; the fill's and the touch-up's cycle over the ideal), None when
+  that method did not run; a row of it also has ``rounds`` (report.json's ``fill.rounds``)
+  and ``touch_up_s``;
 * ``failed_runs``: the runs that ended in an error (``error`` in the row), and
   ``skipped_runs``: those a setting stopped with nothing to fill (``skipped`` in the row:
   every crack a hairline with ``[plan] hairline = "skip"``, :class:`NothingToFill`).
@@ -422,7 +427,16 @@ def _summary(runs: list[dict]) -> dict:
         # a failed paper run makes the ratio NaN: it is not a win to hide
         return float(max(values)) if values and not any(math.isnan(v) for v in values) else None
 
+    touched = [v["touch_up"] for v in per_specimen.values() if "touch_up" in v]
+
+    def touch_up_worst(key):
+        return max(t[key] for t in touched) if touched else None
+
     return {"eps_ratio_worst": worst(ratios_eps), "cycle_ratio_worst": worst(ratios_cycle),
+            "touch_up_open_volume_fraction_worst":
+                touch_up_worst("open_volume_fraction_worst"),
+            "touch_up_eps_mean_dense_worst": touch_up_worst("eps_mean_dense_worst"),
+            "touch_up_cycle_over_ideal_worst": touch_up_worst("cycle_over_ideal_worst"),
             "open_volume_fraction_worst": worst(open_worst),
             "eps_mean_dense_worst": worst(dense_worst),
             "coverage_worst": None if worst(coverage_worst) is None else -worst(coverage_worst),

@@ -93,6 +93,20 @@ def test_the_speed_bench_and_the_comparison_keep_their_options_apart(capsys, tmp
     assert "not a folder of specimen files" in capsys.readouterr().err
 
 
+def test_the_touch_up_rows_give_their_worst_run():
+    def touched(seed, open_fraction, cycle):
+        return row("a", seed, TOUCH_UP, 0.05, cycle, open_fraction=open_fraction) | {
+            "ideal_cycle_s": 20.0}
+
+    runs = [row("a", 0, CRACKFILL, 0.05, 20), row("a", 0, PAPER, 0.30, 25),
+            touched(0, 0.004, 22.0), touched(1, 0.002, 25.0)]
+    summary = _summary(runs)
+    assert summary["touch_up_open_volume_fraction_worst"] == pytest.approx(0.004)
+    assert summary["touch_up_eps_mean_dense_worst"] == pytest.approx(0.10)
+    assert summary["touch_up_cycle_over_ideal_worst"] == pytest.approx(1.25)
+    assert _summary(runs[:2])["touch_up_open_volume_fraction_worst"] is None
+
+
 def test_a_method_that_did_not_run_gets_no_row_in_table3():
     text = table3({"runs": [row("a", 0, CRACKFILL, 0.05, 20)]})
     assert "crackfill adaptive" in text and "paper adaptive" not in text

@@ -131,6 +131,11 @@ def _bench_compare(args: argparse.Namespace) -> int:
           f"{ratio(summary['open_volume_fraction_worst'])}, eps_mean_dense "
           f"{ratio(summary['eps_mean_dense_worst'])}; its own re-scan: coverage "
           f"{ratio(summary['coverage_worst'])}")
+    if summary["touch_up_open_volume_fraction_worst"] is not None:
+        print(f"crackfill with one touch-up round, worst run: open_volume_fraction "
+              f"{summary['touch_up_open_volume_fraction_worst']:.3f}, eps_mean_dense "
+              f"{summary['touch_up_eps_mean_dense_worst']:.3f}, cycle / ideal "
+              f"{summary['touch_up_cycle_over_ideal_worst']:.3f}")
     print(f"wrote {path} in {time.perf_counter() - start:.0f} s")
     return 0
 
