@@ -147,7 +147,7 @@ def select(refined: list[RefinedStroke], fill: FillErrors, model, station) -> Se
         n_open += int(is_open.sum())
         for lo, hi in true_runs(lay):
             strokes.append(_stretch(stroke, lo, hi, below * share))
-            spans.append((k, lo, hi))
+            spans.append((k, int(lo), int(hi)))
     return Selection(strokes, spans, len(fill.eps), n_open, skipped)
 
 

@@ -130,6 +130,15 @@ def test_one_round_brings_a_clogged_stroke_within_tolerance_and_leaves_the_other
     assert [r["kind"] for r in rounds] == ["fill", "touch-up"]
     assert rounds[1]["open_volume_fraction"] < rounds[0]["open_volume_fraction"] / 5
     assert result.timing["cycle_s"] == pytest.approx(rounds[0]["cycle_s"] + rounds[1]["cycle_s"])
+    # what crackfill run writes of it: the touch-up's program and plan, the rounds' table
+    from crackfill.report.run_report import write_run
+
+    out = tmp_path / "out"
+    write_run(result, out)
+    assert (out / "touch_up_1.script").read_text() == touch.script
+    assert (out / "touch_up_1.plan.json").exists()
+    html = (out / "report.html").read_text()
+    assert "Rounds: the fill and its touch-ups" in html and "touch-up 1" in html
 
 
 def _recorded_line(station, n: int = 9) -> RefinedStroke:
