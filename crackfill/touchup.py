@@ -18,7 +18,9 @@ bead above it. :func:`select` turns that into the strokes of a touch-up:
   - ``open beside the point``: the open section the line found is centred beyond the
     crack's own half width (another groove the line crosses, the main crack seen from a
     branch near their node): it is that stretch's to lay;
-  - a point whose re-scan failed is neither open nor within tolerance: ``not measured``.
+  - a point whose re-scan failed is neither open nor within tolerance: ``not measured``;
+  - a stretch the planner refuses (out of reach, a hairline left out by ``[plan]
+    hairline``): ``not_plannable``, with the planner's reason as a warning.
 
 * The open points left, in runs along each stroke, become touch-up strokes: a run covers
   its points and reaches half way to the neighbour on either side (the part of the crack
@@ -50,7 +52,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from crackfill.errors import CrackfillError
-from crackfill.plan import plan, section_volume, true_runs
+from crackfill.plan import PlanWarning, plan, section_volume, true_runs
 from crackfill.refine import RefinedStroke
 from crackfill.validate import FillErrors
 
@@ -66,6 +68,7 @@ REASONS = {
     "not_measured": "not measured (the re-scan failed there)",
     "too_short": "in a stretch too short to lay (its plan would lay more than twice what is "
                  "open there)",
+    "not_plannable": "in a stretch the planner refused (a warning says why)",
 }
 
 #: A touch-up stroke whose plan lays more than this times its open volume is left out.
@@ -191,17 +194,21 @@ def plan_touch_up(selection: Selection, refined: list[RefinedStroke], model, sta
     fill_volume = sum(_volume(stroke) for stroke in refined)
     keep, spans, skipped = [], [], {k: list(v) for k, v in selection.skipped.items()}
     for stroke, span in zip(selection.strokes, selection.spans):
+        points = [(span[0], i) for i in range(span[1], span[2])]
         try:
             with warnings.catch_warnings():        # a trial: the plan laid warns once, below
                 warnings.simplefilter("ignore")
                 alone = plan([stroke], model, station, side_by_side=False, ooze_of=fill_volume)
-        except CrackfillError:
-            alone = None
-        if alone is not None and alone.volume <= WORTH * _volume(stroke):
+        except CrackfillError as exc:
+            warnings.warn(f"touch-up of stroke {span[0]} points {span[1]}-{span[2] - 1}: {exc}; "
+                          "left out", PlanWarning, stacklevel=2)
+            skipped["not_plannable"] += points
+            continue
+        if alone.volume <= WORTH * _volume(stroke):
             keep.append(stroke)
             spans.append(span)
         else:
-            skipped["too_short"] += [(span[0], i) for i in range(span[1], span[2])]
+            skipped["too_short"] += points
     kept = Selection(keep, spans, selection.n_points, selection.n_open, skipped)
     if not keep:
         return None, kept

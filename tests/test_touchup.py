@@ -79,6 +79,21 @@ def test_the_share_of_a_node_is_what_a_point_gets():
     assert sel.spans == [(0, 0, 8)] and sel.skipped["small"] == [(0, 8), (0, 9), (0, 10)]
 
 
+def test_a_stretch_the_planner_refuses_is_left_out_and_said():
+    from crackfill.plan import PlanWarning
+    from crackfill.touchup import plan_touch_up
+
+    station, stroke = load_station(), _line()        # at the robot's base: out of the cell
+    below = np.zeros(11)
+    below[3:6] = 30e-6
+    sel = select([stroke], _fill(stroke, below), _model(), station)
+    with pytest.warns(PlanWarning, match="touch-up of stroke 0 points 3-5"):
+        result, kept = plan_touch_up(sel, [stroke], _model(), station)
+    assert result is None and kept.strokes == []
+    assert kept.skipped["not_plannable"] == [(0, 3), (0, 4), (0, 5)]
+    assert "the planner refused" in kept.describe()
+
+
 #: Two straight V grooves side by side, each its own crack: two strokes.
 TWO_CRACKS = '''name = "two"
 [block]
