@@ -127,22 +127,33 @@ class RunResult:
     route: object = None
     refined: list = field(default_factory=list)
     model: object = None
-    plan: object = None
-    script: str = ""
-    diagnostics: list = field(default_factory=list)
-    trajectory: object = None
-    motion: object = None
-    deposit: object = None
     pre_profiles: list = field(default_factory=list)   # (stroke, point, profile) before fill
-    post_profiles: list = field(default_factory=list)
     end_rescans: list = field(default_factory=list)    # crackfill.rescan.EndRescan
-    coverage: float = float("nan")     # fill.coverage: crackfill.rescan.coverage
-    fill: object = None
-    truth: object = None        # crackfill.sim.truth.FillTruth: the fill against the truth
     localization: dict = field(default_factory=dict)
     timing: dict = field(default_factory=dict)
     sim: object = None
     rounds: list = field(default_factory=list)   # Round: the fill, then each touch-up
+
+    # the fill's program and what it did: round 0's
+    plan = property(lambda self: self._fill_round("plan"))
+    script = property(lambda self: self._fill_round("script", ""))
+    diagnostics = property(lambda self: self._fill_round("diagnostics", []))
+    trajectory = property(lambda self: self._fill_round("trajectory"))
+    motion = property(lambda self: self._fill_round("motion"))
+    deposit = property(lambda self: self._fill_round("deposit"))
+    # the specimen as the last round that ran left it (crackfill.validate.FillErrors,
+    # fill.coverage, crackfill.sim.truth.FillTruth, the re-scan's profiles)
+    fill = property(lambda self: self._last_round("fill"))
+    coverage = property(lambda self: self._last_round("coverage", float("nan")))
+    truth = property(lambda self: self._last_round("truth"))
+    post_profiles = property(lambda self: self._last_round("post_profiles", []))
+
+    def _fill_round(self, name: str, default=None):
+        return getattr(self.rounds[0], name) if self.rounds else default
+
+    def _last_round(self, name: str, default=None):
+        ran = [r for r in self.rounds if r.ran and r.fill is not None]
+        return getattr(ran[-1], name) if ran else default
 
     @property
     def check_errors(self) -> int:
@@ -347,20 +358,22 @@ def finish_run(prepared: Prepared, *, speed: str | float = "adaptive", touch_up:
     stages = _Stages(result, progress, timed)
     start, sim_start = time.perf_counter(), timed.seconds
 
-    result.plan = stages.run(
+    first = Round(0)              # the fill; touch-ups follow
+    result.rounds = [first]
+    first.plan = stages.run(
         "plan", lambda: how.plan(result.refined, result.model, station, speed=speed),
         lambda p: f"{len(p.strokes)} stroke(s), {p.n_points} points, est. "
                   f"{p.cycle_time:.1f} s, {p.volume * 1e9:.0f} mm^3")
     with stages.named("compile"):            # compile, then check on the station's rules
         program = make_program(result.plan, station)
-    result.script, result.diagnostics = program.text, list(program.diagnostics)
+    first.script, first.diagnostics = program.text, list(program.diagnostics)
     stages.done("compile", program.compile_seconds, f"{result.script.count(chr(10))} lines")
     stages.done("check", program.check_seconds, f"{result.check_errors} error(s), "
                 f"{len(result.diagnostics) - result.check_errors} warning(s)")
     pipeline_s = (prepared.pipeline_s + time.perf_counter() - start
                   - (timed.seconds - sim_start))
 
-    result.trajectory, result.motion = stages.run(
+    first.trajectory, first.motion = stages.run(
         "interpret", lambda: interpret(result.script, station=station, filename="fill.script"),
         lambda out: f"cycle {out[1].duration:.2f} s")
 
@@ -371,14 +384,14 @@ def finish_run(prepared: Prepared, *, speed: str | float = "adaptive", touch_up:
     overlay = _overlay_points(scan_poses_post)
     result.pre_profiles = [(k, i, timed.profile(scan_poses_post[k][i])) for k, i in overlay]
 
-    result.deposit = stages.run(
+    first.deposit = stages.run(
         "deposit", lambda: timed.execute(result.trajectory),
         lambda d: f"{d.deposited_volume * 1e9:.0f} mm^3 extruded ({d.volume_in_grooves * 1e9:.0f} "
                   "in the crack)")
     n_points = sum(len(r.points) for r in result.refined)
 
     def rescanned():
-        result.post_profiles = [[timed.profile(T) for T in poses] for poses in scan_poses_post]
+        first.post_profiles = [[timed.profile(T) for T in poses] for poses in scan_poses_post]
         result.end_rescans = rescan_past_ends(result.refined, timed, station,
                                               junctions=junction_points(result.route))
 
@@ -387,9 +400,9 @@ def finish_run(prepared: Prepared, *, speed: str | float = "adaptive", touch_up:
                          f"stroke end(s): {_open_past_ends(result) * 1e3:.1f} mm still open")
 
     def validated():
-        result.fill = validate.fill_errors(result.refined, result.post_profiles)
-        result.coverage = coverage(result.fill, result.refined, result.end_rescans)
-        result.truth = sim.truth_fill()
+        first.fill = validate.fill_errors(result.refined, first.post_profiles)
+        first.coverage = coverage(first.fill, result.refined, result.end_rescans)
+        first.truth = sim.truth_fill()
         result.localization = _localization(result, sim)
         result.timing = {"cycle_s": float(result.motion.duration),
                          "ideal_cycle_s": _ideal_cycle(result),
@@ -402,9 +415,6 @@ def finish_run(prepared: Prepared, *, speed: str | float = "adaptive", touch_up:
                          f"coverage {result.coverage:.1%}; "
                          f"truth: {s[1]['open_volume_fraction']:.1%} of the groove open, "
                          f"dense eps mean {s[1]['eps_mean_dense']:.3f}")
-    result.rounds = [Round(0, result.plan, result.script, result.diagnostics, result.trajectory,
-                           result.motion, result.deposit, result.post_profiles, result.fill,
-                           result.truth, result.coverage)]
     _touch_up_rounds(result, touch_up, stages, scan_poses_post)
     return result
 
@@ -414,9 +424,9 @@ def _touch_up_rounds(result: RunResult, n: int, stages: "_Stages", poses: list) 
     :func:`crackfill.touchup.select`, planned (:func:`crackfill.plan.plan`, one pass along
     each), compiled, checked, interpreted and run on the simulator, then the points
     re-scanned at ``poses`` (the fill's re-scan poses) and scored again. Stops early when
-    nothing is left to lay (every point within tolerance, or skipped and said why).
-    ``result``'s fill, truth, coverage, post profiles and timing end as the last round
-    left the specimen; each round is in ``result.rounds``."""
+    nothing is left to lay (every point within tolerance, or skipped and said why). Each
+    round is in ``result.rounds`` (its fill, truth, coverage and post profiles are then the
+    last round's); ``timing`` counts the touch-ups' cycle in."""
     station, timed, model = result.station, stages.sim, result.model
     for index in range(1, n + 1):
         last = result.rounds[-1]
@@ -453,10 +463,7 @@ def _touch_up_rounds(result: RunResult, n: int, stages: "_Stages", poses: list) 
                     f"{after['eps_mean_dense']:.3f}")
 
         result.rounds.append(stages.run(name, run_round, note))
-    done = [r for r in result.rounds if r.ran]
-    result.fill, result.truth = done[-1].fill, done[-1].truth
-    result.coverage, result.post_profiles = done[-1].coverage, done[-1].post_profiles
-    touch_up_s = float(sum(r.motion.duration for r in done[1:]))
+    touch_up_s = float(sum(r.motion.duration for r in result.rounds[1:] if r.ran))
     result.timing["cycle_s"] = float(result.motion.duration) + touch_up_s
     result.timing["touch_up_s"] = touch_up_s
 

@@ -25,23 +25,12 @@ TARGETS_FRAME = "Crack Repair targets"
 def _plan(session):
     import warnings
 
-    from crackfill.extrusion import ExtrusionModel
     from crackfill.fillplan import parse_speed
     from crackfill.plan import plan, PlanWarning
-    from crackfill.refine import load_waypoints
 
     settings, station = session.settings, session.station
-    waypoints = session.path("waypoints.json")
-    if not waypoints.exists():
-        raise cr.AddinError(f"{waypoints} does not exist: run Laser Refine first")
-    strokes, made_on = load_waypoints(waypoints)
-    if made_on != station.name:
-        raise cr.AddinError(f"{waypoints} was measured on station {made_on!r}, the settings "
-                            f"name {station.name!r}: run Laser Refine again")
-    if not settings["model"]:
-        raise cr.AddinError("no extrusion model: run 'crackfill calibrate' and give its JSON "
-                            "with the Settings action (model=PATH)")
-    model = ExtrusionModel.load(settings["model"])
+    strokes = session.waypoints()
+    model = session.model()
     speed = parse_speed(settings["speed"], what="setting speed =")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", PlanWarning)

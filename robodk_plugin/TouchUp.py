@@ -14,23 +14,15 @@ import _crackrepair as cr
 
 
 def touch_up(session):
-    from crackfill.extrusion import ExtrusionModel
     from crackfill.fileio import write_atomic
     from crackfill.recorded import scan_pose_table
-    from crackfill.refine import load_waypoints
     from crackfill.touchup import from_recorded, rescan_poses
     from crackfill.urscript.compiler import make_program
 
     from GenerateProgram import _program
 
     station = session.station
-    waypoints = session.path("waypoints.json")
-    if not waypoints.exists():
-        raise cr.AddinError(f"{waypoints} does not exist: run Laser Refine and fill first")
-    refined, made_on = load_waypoints(waypoints)
-    if made_on != station.name:
-        raise cr.AddinError(f"{waypoints} was measured on station {made_on!r}, the settings "
-                            f"name {station.name!r}: run Laser Refine again")
+    refined = session.waypoints()
     scans = session.path("post_scans")
     if not scans.is_dir():
         poses, joints = rescan_poses(refined, station)
@@ -38,10 +30,7 @@ def touch_up(session):
         return (f"no re-scan yet: wrote {path} ({sum(len(p) for p in poses)} poses); record a "
                 f"profile at each after the fill into {scans} (stroke_<k>.csv), then run Touch "
                 "Up again")
-    if not session.settings["model"]:
-        raise cr.AddinError("no extrusion model: run 'crackfill calibrate' and give its JSON "
-                            "with the Settings action (model=PATH)")
-    model = ExtrusionModel.load(session.settings["model"])
+    model = session.model()
     plan, selection, _ = from_recorded(refined, scans, model, station)
     if plan is None:
         return f"nothing to touch up: {selection.describe()}"

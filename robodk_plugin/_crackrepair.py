@@ -214,6 +214,29 @@ class Session:
             return item
         return None
 
+    def waypoints(self) -> list:
+        """The refined strokes of the work folder's waypoints.json, measured on the settings'
+        station, or :class:`AddinError` saying to run Laser Refine."""
+        from crackfill.refine import load_waypoints
+
+        path = self.path("waypoints.json")
+        if not path.exists():
+            raise AddinError(f"{path} does not exist: run Laser Refine first")
+        strokes, made_on = load_waypoints(path)
+        if made_on != self.station.name:
+            raise AddinError(f"{path} was measured on station {made_on!r}, the settings "
+                             f"name {self.station.name!r}: run Laser Refine again")
+        return strokes
+
+    def model(self):
+        """The extrusion model of the setting ``model``, or :class:`AddinError`."""
+        from crackfill.extrusion import ExtrusionModel
+
+        if not self.settings["model"]:
+            raise AddinError("no extrusion model: run 'crackfill calibrate' and give its JSON "
+                             "with the Settings action (model=PATH)")
+        return ExtrusionModel.load(self.settings["model"])
+
     def robot(self):
         from robodk import robolink
 
