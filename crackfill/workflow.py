@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import copy
 import time
+import warnings
 from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -29,7 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from crackfill import baseline, touchup, validate
-from crackfill.errors import CrackfillError
+from crackfill.errors import CrackfillError, CrackfillWarning
 from crackfill.pipeline import capture_pose, find_cracks, route_from_refined, scan_and_refine
 from crackfill.plan import plan as crackfill_plan
 from crackfill.refine import junction_points, route_scan_poses, scan_poses
@@ -430,11 +431,19 @@ def _touch_up_rounds(result: RunResult, n: int, stages: "_Stages", poses: list) 
     station, timed, model = result.station, stages.sim, result.model
     for index in range(1, n + 1):
         last = result.rounds[-1]
-        name = f"touch-up {index}"
-        with stages.named(name):
-            plan, selection = touchup.plan_touch_up(
-                touchup.select(result.refined, last.fill, model, station), result.refined,
-                model, station)
+        name, filename = f"touch-up {index}", f"touch_up_{index}.script"
+        try:
+            # the fill is done and measured: a touch-up the planner or the checker refuses
+            # ends the rounds, said, and the run is reported as it stands
+            selection = touchup.select(result.refined, last.fill, model, station)
+            plan, selection = touchup.plan_touch_up(selection, result.refined, model, station)
+            program = None if plan is None else make_program(plan, station, filename=filename)
+        except CrackfillError as exc:
+            note = f"refused: {exc}"
+            warnings.warn(f"{name}: {exc}; no touch-up", CrackfillWarning, stacklevel=3)
+            result.rounds.append(Round(index, note=note))
+            stages.done(name, 0.0, note)
+            break
         if plan is None:
             result.rounds.append(Round(index, selection=selection,
                                        note=f"nothing to lay: {selection.describe()}"))
@@ -442,8 +451,6 @@ def _touch_up_rounds(result: RunResult, n: int, stages: "_Stages", poses: list) 
             break
 
         def run_round():
-            filename = f"touch_up_{index}.script"
-            program = make_program(plan, station, filename=filename)
             trajectory, motion = interpret(program.text, station=station, filename=filename)
             deposit = timed.execute(trajectory)
             post = [[timed.profile(T) for T in stroke] for stroke in poses]

@@ -214,3 +214,24 @@ def test_touch_up_command_says_what_it_needs(tmp_path, capsys):
     assert "give POST_SCANS" in capsys.readouterr().err
     assert main(["touch-up", str(tmp_path), "--waypoints", str(tmp_path / "w.json")]) == 1
     assert "POST_SCANS needs --model MODEL.json and -o PLAN.json" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_a_refused_touch_up_ends_the_rounds_and_the_run_is_reported(tmp_path, monkeypatch):
+    from conftest import SHORT_CRACK
+    from crackfill import touchup
+    from crackfill.errors import CrackfillError, CrackfillWarning
+    from crackfill.report.run_report import write_run
+
+    def refuse(*args, **kwargs):
+        raise CrackfillError("touch-up stroke 0 point 2: out of reach")
+
+    monkeypatch.setattr(touchup, "plan_touch_up", refuse)
+    station = load_station(small_station(tmp_path, SHORT_CRACK))
+    with pytest.warns(CrackfillWarning, match="touch-up 1: touch-up stroke 0 point 2"):
+        result = run_workflow(station, seed=0, touch_up=2, progress=None)
+    fill, refused = result.rounds
+    assert fill.ran and not refused.ran and refused.note.startswith("refused: ")
+    assert result.fill is fill.fill and result.timing["touch_up_s"] == 0.0
+    write_run(result, tmp_path / "out")
+    assert "refused: touch-up stroke 0 point 2" in (tmp_path / "out" / "report.html").read_text()
