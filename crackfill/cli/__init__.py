@@ -49,6 +49,8 @@ examples:
   crackfill refine det/cracks.json --profiles scans/ -o waypoints.json
   crackfill calibrate --out cal/                     extrusion calibration: Table 1, model.json
   crackfill plan waypoints.json --model model.json -o plan.json   speeds, flow, moves
+  crackfill touch-up scans/ --waypoints waypoints.json --model model.json -o touch.json
+                                                     touch up what a fill left open
   crackfill check fill.script                        check a URScript program
   crackfill simulate fill.script --out sim/          run it: cycle time, TCP trajectory
   crackfill preview fill.script -o preview.html      watch it in 3D in a browser, offline
