@@ -84,7 +84,8 @@ from crackfill.limits import (BLEND_DEVIATION_MAX, BLEND_FRACTION, MIN_SPACING, 
                               joint_speed_limit, limited_speeds, movej_peak_speed, turn_angles)
 from crackfill.motion import run_motion
 
-__all__ = ["plan", "PlanWarning", "FLOW_MISMATCH", "HAIRLINE_FRACTION", "true_runs", "section_volume"]
+__all__ = ["plan", "PlanWarning", "FLOW_MISMATCH", "HAIRLINE_FRACTION", "true_runs",
+           "section_volume"]
 
 
 #: Corners turning more than this (rad) keep their neighbours at least the room their blend

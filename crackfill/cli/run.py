@@ -56,10 +56,11 @@ def _run(args: argparse.Namespace) -> int:
             f", {d['extruded_mm3']:.0f} mm^3; then eps {d['eps_mean']:.3f}, open "
             f"{d['open_volume_fraction']:.1%}, dense eps {d['eps_mean_dense']:.3f}"
             if r.ran else r.note))
-    print(f"cycle {result.timing['cycle_s']:.2f} s"
-          + (f" with {result.timing['touch_up_s']:.2f} s of touch-up"
-             if result.timing["touch_up_s"] else "") + f" (ideal {result.timing['ideal_cycle_s']:.2f} s), "
-          f"pipeline {result.timing['pipeline_s']:.2f} s, total {time.perf_counter() - start:.1f} s")
+    timing = result.timing
+    touched = (f" with {timing['touch_up_s']:.2f} s of touch-up" if timing["touch_up_s"]
+               else "")
+    print(f"cycle {timing['cycle_s']:.2f} s{touched} (ideal {timing['ideal_cycle_s']:.2f} s), "
+          f"pipeline {timing['pipeline_s']:.2f} s, total {time.perf_counter() - start:.1f} s")
     print(f"wrote {len(written)} files in {args.out}: report.html, report.json, preview.html "
           "(the program in 3D), fill.script, plan.json, waypoints.json, model.json and figures")
     return 0
@@ -182,7 +183,8 @@ def add_commands(sub) -> None:
         "(simulated camera frame, laser profile, deposition, kinematics, specimen mesh, plan, "
         "compile, URScript check, and crackfill run's pipeline per stage, best and median). "
         "With --out: run crackfill's method (without and with a touch-up round) and the "
-        "paper's (its adaptive mode and fixed 6, 8, 10, 15, 20 mm/s) side by side on the same specimens, "
+        "paper's (its adaptive mode and fixed 6, 8, 10, 15, 20 mm/s) side by side on the same "
+        "specimens, "
         "seeds and calibration, print Table 2- and Table 3-style tables and write "
         "DIR/bench.json (runs and summary: eps_ratio_worst, cycle_ratio_worst, and the "
         "truth's open_volume_fraction_worst, eps_mean_dense_worst; coverage_worst).",
