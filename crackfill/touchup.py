@@ -9,18 +9,18 @@ bead above it. :func:`select` turns that into the strokes of a touch-up:
   within tolerance (level, or overfilled) and gets no paste.
 * An open point is **skipped, and said so**, where a bead would make it worse:
 
-  - ``smaller than the nozzle lays``: the part of the open section the point owns (times its
-    ``share``, as the fill laid it) is less than half the smallest bead the model lays (at
-    ``v_max``): laid there, more paste would stand above the surface than fills below it;
-  - ``next to an overfilled point``: a neighbour along the stroke has a bead more than the
-    tolerance above the surface: the stroke reaches half way to it and the nozzle's disc
-    beyond, and would heap paste on it;
-  - ``open beside the point``: the open section the line found is centred beyond the
-    crack's own half width (another groove the line crosses, the main crack seen from a
-    branch near their node): it is that stretch's to lay;
-  - a point whose re-scan failed is neither open nor within tolerance: ``not measured``;
-  - a stretch the planner refuses (out of reach, a hairline left out by ``[plan]
-    hairline``): ``not_plannable``, with the planner's reason as a warning.
+  - ``small``: the part of the open section the point owns (times its ``share``, as the
+    fill laid it) is less than half the smallest bead the model lays (at ``v_max``): laid
+    there, more paste would stand above the surface than fills below it;
+  - ``beside_overfill``: a neighbour along the stroke has a bead more than the tolerance
+    above the surface: the stroke reaches half way to it and the nozzle's disc beyond, and
+    would heap paste on it;
+  - ``beside``: the open section the line found is centred beyond the crack's own half
+    width (another groove the line crosses, the main crack seen from a branch near their
+    node): it is that stretch's to lay;
+  - ``not_measured``: the re-scan failed there (neither open nor within tolerance);
+  - ``not_plannable``: in a stretch the planner refuses (out of reach, a hairline left out
+    by ``[plan] hairline``), with the planner's reason as a warning.
 
 * The open points left, in runs along each stroke, become touch-up strokes: a run covers
   its points and reaches half way to the neighbour on either side (the part of the crack
