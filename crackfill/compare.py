@@ -1,13 +1,14 @@
 """The side-by-side bench: crackfill's method against the paper's, on the same specimens,
 seeds, sensors, noise and calibration (``crackfill bench --out DIR``).
 
-For every specimen and seed the extrusion is calibrated once on the simulated station, then
-each method runs on a fresh simulator with that seed: crackfill's default (adaptive), the
-paper's adaptive mode and the paper's fixed speeds (Table 2). The paper's six runs share
-everything before the plan (capture, detection, route, laser stage; none of it reads the
-speed): a process runs that once and finishes each speed on a copy of it, simulator and
-random state included (:func:`crackfill.workflow.prepare_run`), so each row is the one a
-run from the start would give. bench.json holds one row per run and a summary:
+For every specimen and seed the extrusion is calibrated on the simulated station (once per
+seed in fact: the model is cached by the plate station, which the specimen does not
+change), then each method runs on a fresh simulator with that seed: crackfill's default
+(adaptive), the paper's adaptive mode and the paper's fixed speeds (Table 2). The paper's
+six runs share everything before the plan (capture, detection, route, laser stage; none of
+it reads the speed): a process runs that once and finishes each speed on a copy of it,
+simulator and random state included (:func:`crackfill.workflow.prepare_run`), so each row
+is the one a run from the start would give. bench.json holds one row per run and a summary:
 
 * ``eps_ratio_worst``: the largest, over specimens, of crackfill's mean fill error divided by
   the paper's adaptive mean fill error (each averaged over the seeds);

@@ -91,7 +91,7 @@ def test_an_unwritable_cache_folder_keeps_nothing_and_still_gives_the_result(mon
     assert disk_cached("test", (1,), lambda: 6) == 6          # nothing was kept
 
 
-def test_the_calibrated_model_is_kept_per_station_and_seed(monkeypatch, tmp_path):
+def test_the_calibrated_model_is_kept_per_plate_station_and_seed(monkeypatch, tmp_path):
     from crackfill.sim import calibration
 
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
@@ -107,5 +107,8 @@ def test_the_calibrated_model_is_kept_per_station_and_seed(monkeypatch, tmp_path
     model = calibration.calibrated_model(station, seed=0)
     assert calibration.calibrated_model(station, seed=0) == model and calls == [0]
     assert model == real(station, seed=0).model               # the same figures exactly
-    calibration.calibrated_model(load_station(None, specimen="y_branch"), seed=0)
-    assert calls == [0, 0]                                     # another station: its own
+    # another specimen on the station prints the same strips on the same plate: shared
+    assert calibration.calibrated_model(load_station(None, specimen="y_branch"),
+                                        seed=0) == model and calls == [0]
+    calibration.calibrated_model(station, seed=1)
+    assert calls == [0, 1]                                     # another seed: its own

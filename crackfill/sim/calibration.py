@@ -63,12 +63,14 @@ def calibrate_on_sim(station, *, seed: int = 0, speeds: Sequence[float] | None =
 
 def calibrated_model(station, *, seed: int = 0, speeds: Sequence[float] | None = None):
     """The extrusion model :func:`calibrate_on_sim` gives, kept in the user's cache
-    (:func:`crackfill.sim.cache.disk_cached`, keyed by the station, the plate's file, the
-    speeds and the seed): a second run of a station skips the 4-5 s calibration."""
+    (:func:`crackfill.sim.cache.disk_cached`, keyed by what it prints on, the plate station
+    (:func:`plate_station`: the station with the plate for its specimen and no clog), the
+    plate's file, the speeds and the seed): a second run of a station, or a run of another
+    specimen on it, skips the calibration (three runs of 4-6 s on the default station)."""
     from crackfill.sim.cache import disk_cached
 
     plate = plate_station(station)
-    inputs = (station, Path(plate.specimen.file).read_bytes(),
+    inputs = (plate, Path(plate.specimen.file).read_bytes(),
               None if speeds is None else tuple(speeds), int(seed))
     return disk_cached("calibration", inputs,
                        lambda: calibrate_on_sim(station, seed=seed, speeds=speeds).model)
